@@ -1,0 +1,41 @@
+"""gvsearch: heterogeneous multi-agent search with generalized Voronoi partitions.
+
+Implements Guruprasad & Ghose, "Generalized Voronoi Partition Based Multi-Agent Search
+using Heterogeneous Sensors": the generalized partition, generalized centroids, the
+objective and its gradient, the search update, proportional, saturated and
+constant-speed control, and the HSDS and HCDS search strategies, in 2-D and 3-D.
+"""
+
+from .grid import Grid
+from .partition import (
+    Partition,
+    PassResult,
+    centroids,
+    check_positions,
+    gradient,
+    objective,
+    partition,
+    search,
+    voronoi_pass,
+)
+from .sensors import CustomSensor, GaussianSensor, QuadraticSensor, Sensor
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "CustomSensor",
+    "GaussianSensor",
+    "Grid",
+    "Partition",
+    "PassResult",
+    "QuadraticSensor",
+    "Sensor",
+    "__version__",
+    "centroids",
+    "check_positions",
+    "gradient",
+    "objective",
+    "partition",
+    "search",
+    "voronoi_pass",
+]

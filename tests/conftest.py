@@ -1,0 +1,32 @@
+import numpy as np
+import pytest
+
+import gvsearch as gv
+
+
+def random_team(rng, n, *, radius=False, quadratic=False):
+    """n random Gaussian sensors (some range-limited or quadratic on request)."""
+    team = []
+    for i in range(n):
+        if quadratic and i % 3 == 0:
+            team.append(gv.QuadraticSensor(radius=rng.uniform(2, 6) if radius else None))
+        else:
+            r = rng.uniform(1.0, 5.0) if radius and rng.random() < 0.7 else None
+            team.append(gv.GaussianSensor(rng.uniform(0.3, 0.95), rng.uniform(0.02, 1.0), r))
+    return team
+
+
+def random_positions(rng, grid, n):
+    return grid.lower + rng.random((n, grid.ndim)) * (grid.upper - grid.lower)
+
+
+def bump(grid, center, width=2.0):
+    """A smooth density in (0, 1]: a Gaussian bump on a floor."""
+    c = grid.centers()
+    r2 = sum((ck - x) ** 2 for ck, x in zip(c, center))
+    return 0.2 + 0.8 * np.exp(-r2 / (2 * width**2))
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(12345)

@@ -1,0 +1,53 @@
+import numpy as np
+import pytest
+
+import gvsearch as gv
+
+
+def test_square_grid_geometry():
+    g = gv.Grid.square(10.0, 200)
+    assert g.shape == (200, 200)
+    assert g.cell_volume == pytest.approx(0.0025)
+    assert g.volume == pytest.approx(100.0)
+    assert g.axes[0][0] == pytest.approx(0.025)
+    assert g.axes[1][-1] == pytest.approx(9.975)
+    assert g.diameter == pytest.approx(np.sqrt(200.0))
+
+
+def test_centres_follow_the_convention_in_3d():
+    g = gv.Grid([-1.0, 0.0, 2.0], [1.0, 3.0, 4.0], (4, 3, 2))
+    pts = g.points().reshape(g.shape + (3,))
+    idx = np.array([3, 1, 0])
+    expected = g.lower + (idx + 0.5) * g.spacing
+    np.testing.assert_allclose(pts[3, 1, 0], expected)
+    cx, _, cz = g.centers()
+    assert cx.shape == (4, 1, 1) and cz.shape == (1, 1, 2)
+    assert g.integrate(np.ones(g.shape)) == pytest.approx(g.volume)
+    assert g.mean(np.full(g.shape, 0.3)) == pytest.approx(0.3)
+
+
+@pytest.mark.parametrize(
+    ("args", "match"),
+    [
+        (([0, 0], [1, 1], (0, 3)), "positive"),
+        (([0, 0], [0, 1], (3, 3)), "upper must exceed lower"),
+        (([0, 0, 0, 0], [1, 1, 1, 1], (2, 2, 2, 2)), "2 or 3 dimensions"),
+        (([0, 0], [1, 1], (3,)), "same length"),
+        (([0, np.nan], [1, 1], (3, 3)), "finite"),
+        (([0, 0], [1, 1], (2.5, 3)), "integers"),
+        (([0, 0, 0], [1, 1, 1], (4096, 4096, 4096)), "GiB"),
+    ],
+)
+def test_bad_grids_are_refused(args, match):
+    with pytest.raises(ValueError, match=match):
+        gv.Grid(*args)
+
+
+def test_check_field_names_the_problem():
+    g = gv.Grid.square(1.0, 4)
+    with pytest.raises(ValueError, match=r"phi must have the grid's shape \(4, 4\)"):
+        g.check_field("phi", np.ones((3, 4)))
+    bad = np.ones((4, 4))
+    bad[1, 1] = np.nan
+    with pytest.raises(ValueError, match="phi holds 1 NaN"):
+        g.check_field("phi", bad)

@@ -1,0 +1,85 @@
+"""The fused numba kernel against the numpy reference, on randomized scenarios."""
+
+import numpy as np
+import pytest
+
+import gvsearch as gv
+from conftest import bump, random_positions, random_team
+
+
+def _grid(ndim, rng):
+    if ndim == 2:
+        return gv.Grid([-3.0, 1.0], [7.0, 6.5], (int(rng.integers(40, 130)), 77))
+    return gv.Grid([0.0, 0.0, -1.0], [6.0, 5.0, 4.0], (23, 19, int(rng.integers(10, 30))))
+
+
+def assert_same_pass(a, b):
+    assert np.array_equal(a.partition.labels, b.partition.labels)
+    np.testing.assert_allclose(a.partition.value, b.partition.value, rtol=1e-12, atol=0)
+    np.testing.assert_allclose(a.mass, b.mass, rtol=1e-9, atol=1e-300)
+    np.testing.assert_allclose(a.centroids, b.centroids, rtol=1e-9)
+    assert a.objective == pytest.approx(b.objective, rel=1e-9)
+    np.testing.assert_allclose(a.phi, b.phi, rtol=1e-12)
+
+
+@pytest.mark.parametrize("ndim", [2, 3])
+@pytest.mark.parametrize("radius", [False, True], ids=["unlimited", "radius"])
+@pytest.mark.parametrize("quadratic", [False, True], ids=["gaussian", "mixed"])
+@pytest.mark.parametrize("search", [False, True], ids=["deploy", "search"])
+def test_backends_agree(ndim, radius, quadratic, search):
+    rng = np.random.default_rng([ndim, radius, quadratic, search])
+    for _ in range(3):
+        grid = _grid(ndim, rng)
+        n = int(rng.integers(1, 12))
+        pos = random_positions(rng, grid, n)
+        team = random_team(rng, n, radius=radius, quadratic=quadratic)
+        if search and quadratic:
+            team = [gv.GaussianSensor(0.5, 0.3, s.radius) if not s.can_search else s for s in team]
+        phi = rng.random(grid.shape)
+        a = gv.voronoi_pass(grid, pos, team, phi, search=search, backend="numba")
+        b = gv.voronoi_pass(grid, pos, team, phi, search=search, backend="numpy")
+        assert_same_pass(a, b)
+
+
+@pytest.mark.parametrize("ndim", [2, 3])
+def test_pruning_is_exact_with_many_agents(ndim):
+    rng = np.random.default_rng(7 + ndim)
+    grid = gv.Grid.square(10.0, 160) if ndim == 2 else gv.Grid([0, 0, 0], [4, 4, 4], (32,) * 3)
+    n = 1500 if ndim == 2 else 400
+    pos = random_positions(rng, grid, n)
+    # Reach comparable to the spacing, k spread: the regime where pruning matters.
+    team = [gv.GaussianSensor(rng.uniform(0.5, 0.95), rng.uniform(2.0, 40.0)) for _ in range(n)]
+    phi = bump(grid, grid.lower + 1.0)
+    a = gv.voronoi_pass(grid, pos, team, phi, backend="numba")
+    b = gv.voronoi_pass(grid, pos, team, phi, backend="numpy")
+    assert_same_pass(a, b)
+
+
+def test_ties_go_to_the_lowest_index_in_both_backends():
+    grid = gv.Grid.square(4.0, 4)
+    team = [gv.GaussianSensor(0.8, 0.3)] * 2
+    # Agents mirrored about x = 2: the cells' centres never tie, so shift to force ties.
+    pos = np.array([[1.0, 2.0], [3.0, 2.0]])
+    grid = gv.Grid([0.0, 0.0], [4.0, 4.0], (5, 4))  # a column of centres on x = 2
+    for backend in ("numba", "numpy"):
+        labels = gv.partition(grid, pos, team, backend=backend).labels
+        assert np.all(labels[2] == 0)
+        assert np.all(labels[:2] == 0) and np.all(labels[3:] == 1)
+
+
+def test_underflow_far_from_every_sensor_is_ranked_in_log_space():
+    grid = gv.Grid.square(100.0, 50)
+    team = [gv.GaussianSensor(0.9, 5.0), gv.GaussianSensor(0.9, 6.0)]
+    pos = np.array([[1.0, 1.0], [99.0, 99.0]])
+    for backend in ("numba", "numpy"):
+        part = gv.partition(grid, pos, team, backend=backend)
+        # exp(-5 * 50^2) underflows, yet each cell still goes to the nearer weighted agent.
+        assert part.labels[0, 0] == 0 and part.labels[-1, -1] == 1
+        assert part.labels[10, 10] == 0 and part.labels[40, 40] == 1
+
+
+def test_custom_sensor_uses_the_reference():
+    grid = gv.Grid.square(10.0, 40)
+    s = gv.CustomSensor(lambda r2: 0.9 / (1 + r2), lambda r2: -0.9 / (1 + r2) ** 2)
+    res = gv.voronoi_pass(grid, [[2, 2], [8, 8]], [s, gv.GaussianSensor(0.5, 0.1)], grid.uniform())
+    assert set(np.unique(res.partition.labels)) == {0, 1}
