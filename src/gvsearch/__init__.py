@@ -6,6 +6,7 @@ objective and its gradient, the search update, proportional, saturated and
 constant-speed control, and the HSDS and HCDS search strategies, in 2-D and 3-D.
 """
 
+from .control import ConstantSpeed, ControlLaw, Proportional, Saturated
 from .grid import Grid
 from .partition import (
     Partition,
@@ -18,17 +19,25 @@ from .partition import (
     search,
     voronoi_pass,
 )
+from .result import SearchResult
 from .sensors import CustomSensor, GaussianSensor, QuadraticSensor, Sensor
+from .strategies import Progress, simulate
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "ConstantSpeed",
+    "ControlLaw",
     "CustomSensor",
     "GaussianSensor",
     "Grid",
     "Partition",
     "PassResult",
+    "Progress",
+    "Proportional",
     "QuadraticSensor",
+    "Saturated",
+    "SearchResult",
     "Sensor",
     "__version__",
     "centroids",
@@ -37,5 +46,6 @@ __all__ = [
     "objective",
     "partition",
     "search",
+    "simulate",
     "voronoi_pass",
 ]

@@ -213,6 +213,16 @@ def check_positions(grid: Grid, positions: ArrayLike) -> NDArray[np.float64]:
     return np.ascontiguousarray(p)
 
 
+def check_can_search(team: Sequence[Sensor]) -> None:
+    """Raise ValueError naming the sensors whose node function is no detection probability."""
+    cannot = [i for i, s in enumerate(team) if not s.can_search]
+    if cannot:
+        raise ValueError(
+            f"sensors {cannot} cannot search: their node function is not a detection "
+            "probability (QuadraticSensor only deploys)"
+        )
+
+
 def _log_space(team: Sequence[Sensor]) -> bool:
     return all(s.log_node(np.zeros(1)) is not None for s in team)
 
@@ -370,12 +380,20 @@ def voronoi_pass(
     if search:
         if rho is None:
             raise ValueError("search=True needs the density phi")
-        cannot = [i for i, s in enumerate(team) if not s.can_search]
-        if cannot:
-            raise ValueError(
-                f"sensors {cannot} cannot search: their node function is not a detection "
-                "probability (QuadraticSensor only deploys)"
-            )
+        check_can_search(team)
+    return evaluate(grid, pos, team, rho, search=search, backend=backend)
+
+
+def evaluate(
+    grid: Grid,
+    pos: NDArray[np.float64],
+    team: Sequence[Sensor],
+    rho: NDArray[np.float64] | None,
+    *,
+    search: bool,
+    backend: str,
+) -> PassResult:
+    """:func:`voronoi_pass` on inputs already validated (the simulation loop's entry)."""
     impl = _numba_pass if _resolve_backend(backend, team) == "numba" else _numpy_pass
     labels, value, phi_used, s0, s1, h_sum = impl(grid, pos, team, rho, True, search)
     dv = grid.cell_volume

@@ -254,3 +254,23 @@ def check_sensors(sensors: Sequence[Sensor], n_agents: int) -> tuple[Sensor, ...
         if not isinstance(s, Sensor):
             raise ValueError(f"sensors[{i}] must be a gvsearch Sensor, got {type(s).__name__}")
     return team
+
+
+def sensor_to_dict(sensor: Sensor) -> dict[str, object]:
+    """A JSON-ready description of a sensor (custom sensors keep only their name)."""
+    radius = sensor.radius
+    if isinstance(sensor, GaussianSensor):
+        return {"kind": "gaussian", "k": sensor.k, "alpha": sensor.alpha, "radius": radius}
+    if isinstance(sensor, QuadraticSensor):
+        return {"kind": "quadratic", "radius": radius}
+    return {"kind": "custom", "name": getattr(sensor, "name", type(sensor).__name__)}
+
+
+def sensor_from_dict(data: dict[str, object]) -> Sensor:
+    """Inverse of :func:`sensor_to_dict` for the built-in sensors."""
+    kind = data.get("kind")
+    if kind == "gaussian":
+        return GaussianSensor(data["k"], data["alpha"], data.get("radius"))  # type: ignore[arg-type]
+    if kind == "quadratic":
+        return QuadraticSensor(data.get("radius"))  # type: ignore[arg-type]
+    raise ValueError(f"cannot rebuild a sensor of kind {kind!r}; pass the sensors explicitly")

@@ -1,0 +1,144 @@
+"""Control laws that move agents toward their generalized centroids (Sections IV.D, V).
+
+Each law maps the error ``e = p - C`` to a velocity ``u``; agents follow first-order
+dynamics in discrete time, ``p <- p + dt * u`` (Section IX), and are kept inside Q.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = ["ConstantSpeed", "ControlLaw", "Proportional", "Saturated"]
+
+
+def _positive(name: str, value: float) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number, got {value!r}") from None
+    if not (math.isfinite(v) and v > 0):
+        raise ValueError(f"{name} must be positive and finite, got {value!r}")
+    return v
+
+
+def _per_agent(name: str, value: float | ArrayLike) -> float | tuple[float, ...]:
+    if np.ndim(value) == 0:
+        return _positive(name, value)  # type: ignore[arg-type]
+    return tuple(_positive(f"{name}[{i}]", v) for i, v in enumerate(np.ravel(value)))
+
+
+def _broadcast(name: str, value: float | tuple[float, ...], n: int) -> NDArray[np.float64]:
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.ndim == 0:
+        return np.full(n, float(arr))
+    if arr.shape != (n,):
+        raise ValueError(f"{name} has {arr.size} values for {n} agents")
+    return arr
+
+
+class ControlLaw(ABC):
+    """A feedback law ``u = u(p - C)``, evaluated for all agents at once."""
+
+    @abstractmethod
+    def velocity(self, positions: ArrayLike, centroids: ArrayLike) -> NDArray[np.float64]:
+        """Velocities, shape (n_agents, n_dims), for agents at ``positions``."""
+
+    def check(self, n_agents: int) -> None:  # noqa: B027 - optional hook, no-op by default
+        """Raise ValueError if per-agent parameters do not match ``n_agents``."""
+
+    def describe(self) -> dict[str, object]:
+        """The law's name and parameters, for result files."""
+        return {"law": type(self).__name__}
+
+
+@dataclass(frozen=True)
+class Proportional(ControlLaw):
+    """``u = -gain (p - C)`` (the paper's eq. ``ctrl1_het``).
+
+    With ``gain * dt <= 1`` each discrete step moves an agent part of the way to its
+    centroid, so it never overshoots.
+    """
+
+    gain: float = 0.5
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "gain", _positive("gain", self.gain))
+
+    def velocity(self, positions: ArrayLike, centroids: ArrayLike) -> NDArray[np.float64]:
+        return -self.gain * (np.asarray(positions) - np.asarray(centroids))
+
+    def describe(self) -> dict[str, object]:
+        return {"law": "proportional", "gain": self.gain}
+
+
+@dataclass(frozen=True)
+class Saturated(ControlLaw):
+    """Proportional control scaled down to a maximum speed (eq. ``ctrl_with_sat``).
+
+    Parameters
+    ----------
+    gain : float
+    max_speed : float or sequence of float
+        One speed limit for all agents, or one per agent.
+    """
+
+    gain: float = 0.5
+    max_speed: float | tuple[float, ...] = 1.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "gain", _positive("gain", self.gain))
+        object.__setattr__(self, "max_speed", _per_agent("max_speed", self.max_speed))
+
+    def check(self, n_agents: int) -> None:
+        _broadcast("max_speed", self.max_speed, n_agents)
+
+    def velocity(self, positions: ArrayLike, centroids: ArrayLike) -> NDArray[np.float64]:
+        u = -self.gain * (np.asarray(positions) - np.asarray(centroids))
+        vmax = _broadcast("max_speed", self.max_speed, u.shape[0])
+        speed = np.linalg.norm(u, axis=1)
+        scale = np.where(speed > vmax, vmax / np.where(speed > 0, speed, 1.0), 1.0)
+        return u * scale[:, None]
+
+    def describe(self) -> dict[str, object]:
+        return {"law": "saturated", "gain": self.gain, "max_speed": self.max_speed}
+
+
+@dataclass(frozen=True)
+class ConstantSpeed(ControlLaw):
+    """Constant speed far from the centroid, proportional slow-down near it.
+
+    ``u = -speed e/|e|`` when ``|e| >= slow_radius``, else ``u = -speed e/slow_radius``
+    (eq. ``const_speed_ctrl``, whose slow-down radius is 1), so the speed is
+    continuous in ``e``.
+
+    Parameters
+    ----------
+    speed : float or sequence of float
+        Cruise speed, for all agents or one per agent.
+    slow_radius : float, default 1.0
+    """
+
+    speed: float | tuple[float, ...] = 1.0
+    slow_radius: float = 1.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "speed", _per_agent("speed", self.speed))
+        object.__setattr__(self, "slow_radius", _positive("slow_radius", self.slow_radius))
+
+    def check(self, n_agents: int) -> None:
+        _broadcast("speed", self.speed, n_agents)
+
+    def velocity(self, positions: ArrayLike, centroids: ArrayLike) -> NDArray[np.float64]:
+        e = np.asarray(positions) - np.asarray(centroids)
+        speed = _broadcast("speed", self.speed, e.shape[0])
+        dist = np.linalg.norm(e, axis=1)
+        denom = np.maximum(dist, self.slow_radius)
+        return -(speed / denom)[:, None] * e
+
+    def describe(self) -> dict[str, object]:
+        return {"law": "constant_speed", "speed": self.speed, "slow_radius": self.slow_radius}

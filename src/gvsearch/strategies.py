@@ -1,0 +1,304 @@
+"""The search strategies HSDS and HCDS (Sections VI, VII, IX).
+
+* **HSDS** (sequential deploy and search): move one time step at a time toward the
+  generalized centroids until every agent is within ``tolerance`` of its centroid (or
+  ``max_deploy_steps`` steps have passed since the last search), then search at that
+  same time instant.
+* **HCDS** (combined deploy and search): at every time step compute the centroids,
+  move one step, then search at the new positions.
+
+Both stop as soon as the mean uncertainty is at most ``target`` or time reaches
+``max_time``. Time instant 0 is the initial state; each step advances time by ``dt``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .control import ControlLaw, Proportional
+from .grid import Grid
+from .partition import PassResult, check_can_search, check_positions, evaluate
+from .result import SearchResult
+from .sensors import Sensor, check_sensors
+
+__all__ = ["simulate"]
+
+STRATEGIES = ("hsds", "hcds")
+SavePhi = Literal["none", "searches", "all"]
+
+
+@dataclass
+class Progress:
+    """What a progress callback receives after every time instant."""
+
+    time: float
+    max_time: float
+    n_searches: int
+    mean_uncertainty: float
+    target: float
+
+
+def _check_number(name: str, value: float, *, positive: bool = True) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number, got {value!r}") from None
+    if not math.isfinite(v) or (v <= 0 if positive else v < 0):
+        kind = "positive" if positive else "non-negative"
+        raise ValueError(f"{name} must be {kind} and finite, got {value!r}")
+    return v
+
+
+def simulate(
+    grid: Grid,
+    sensors: Sequence[Sensor],
+    positions: ArrayLike,
+    phi0: ArrayLike,
+    *,
+    strategy: str = "hcds",
+    control: ControlLaw | None = None,
+    dt: float = 1.0,
+    tolerance: float = 0.01,
+    target: float = 0.05,
+    max_time: float = 500.0,
+    max_deploy_steps: int | None = None,
+    save_phi: SavePhi = "searches",
+    backend: str = "numba",
+    progress: Callable[[Progress], None] | None = None,
+) -> SearchResult:
+    """Simulate a heterogeneous multi-agent search.
+
+    Parameters
+    ----------
+    grid : Grid
+        The discretized search space Q.
+    sensors : sequence of Sensor
+        One per agent; all must be able to search.
+    positions : array_like of shape (n_agents, n_dims)
+        Initial positions, distinct and inside Q.
+    phi0 : array_like of shape ``grid.shape``
+        Initial uncertainty density, values in [0, 1].
+    strategy : {"hcds", "hsds"}, default "hcds"
+    control : ControlLaw, default ``Proportional(0.5)``
+    dt : float, default 1.0
+        Time step of the discrete dynamics ``p <- p + dt u``.
+    tolerance : float, default 0.01
+        HSDS searches once every agent is this close to its centroid.
+    target : float, default 0.05
+        Stop once the mean uncertainty is at most this.
+    max_time : float, default 500
+        Stop once time reaches this.
+    max_deploy_steps : int, optional
+        HSDS searches after this many deploy steps even if not converged.
+    save_phi : {"searches", "all", "none"}, default "searches"
+        Which densities to keep as snapshots (float32) besides the initial one.
+    backend : {"numba", "numpy"}, default "numba"
+    progress : callable, optional
+        Called with a :class:`Progress` after every time instant.
+
+    Returns
+    -------
+    SearchResult
+
+    Examples
+    --------
+    >>> import gvsearch as gv
+    >>> grid = gv.Grid.square(10.0, 50)
+    >>> team = [gv.GaussianSensor(0.8, a) for a in (0.6, 0.08)]
+    >>> res = gv.simulate(grid, team, [[1.0, 1.0], [2.0, 1.0]], grid.uniform(),
+    ...                   strategy="hsds", target=0.5, max_time=100)
+    >>> bool(res.mean_uncertainty[-1] <= 0.5)
+    True
+    """
+    if strategy not in STRATEGIES:
+        raise ValueError(f"strategy must be 'hsds' or 'hcds', got {strategy!r}")
+    if save_phi not in ("none", "searches", "all"):
+        raise ValueError(f"save_phi must be 'none', 'searches' or 'all', got {save_phi!r}")
+    pos = check_positions(grid, positions)
+    team = check_sensors(sensors, pos.shape[0])
+    check_can_search(team)
+    phi = np.array(grid.check_field("phi0", phi0), dtype=np.float64, order="C")
+    if phi.min() < 0 or phi.max() > 1:
+        raise ValueError(
+            f"phi0 values must lie in [0, 1], got range [{phi.min():g}, {phi.max():g}]"
+        )
+    control = Proportional(0.5) if control is None else control
+    if not isinstance(control, ControlLaw):
+        raise ValueError(f"control must be a ControlLaw, got {type(control).__name__}")
+    control.check(pos.shape[0])
+    dt = _check_number("dt", dt)
+    tolerance = _check_number("tolerance", tolerance, positive=False)
+    target = _check_number("target", target, positive=False)
+    max_time = _check_number("max_time", max_time, positive=False)
+    if max_deploy_steps is not None and (
+        int(max_deploy_steps) != max_deploy_steps or max_deploy_steps < 1
+    ):
+        raise ValueError(f"max_deploy_steps must be a positive integer, got {max_deploy_steps!r}")
+    settings = {
+        "control": control.describe(),
+        "dt": dt,
+        "tolerance": tolerance,
+        "target": target,
+        "max_time": max_time,
+        "max_deploy_steps": max_deploy_steps,
+        "save_phi": save_phi,
+        "backend": backend,
+    }
+    run = _Run(grid, team, pos, phi, strategy, control, settings, backend)
+    while not run.done:
+        run.step()
+        if progress is not None:
+            progress(run.progress())
+    return run.result()
+
+
+class _Run:
+    """The state of one simulation, advanced one time instant per :meth:`step`."""
+
+    def __init__(self, grid, team, pos, phi, strategy, control, settings, backend):
+        self.grid = grid
+        self.team = team
+        self.strategy = strategy
+        self.control = control
+        self.settings = settings
+        self.backend = backend
+        self.dt = settings["dt"]
+        self.n_steps_max = math.floor(settings["max_time"] / self.dt + 1e-9)
+        self.pos = pos
+        self.phi = phi
+        self.steps = 0
+        self.steps_since_search = 0
+        self.records: dict[str, list[Any]] = {k: [] for k in _RECORDED}
+        self.snap_time: list[float] = [0.0]
+        self.snaps: list[NDArray[np.float32]] = [phi.astype(np.float32)]
+        self.current = self._evaluate(search=False)
+        self._record(searched=False, before=self.current)
+        self.done = self._reached()
+        if not self.done and strategy == "hsds":
+            self._maybe_search_hsds()
+            if self.records["searched"][-1]:
+                self._snapshot()
+
+    @property
+    def time(self) -> float:
+        return self.steps * self.dt
+
+    def _evaluate(self, *, search: bool) -> PassResult:
+        res = evaluate(
+            self.grid, self.pos, self.team, self.phi, search=search, backend=self.backend
+        )
+        self.phi = res.phi
+        return res
+
+    def _mean(self) -> float:
+        return float(self.phi.sum()) * self.grid.cell_volume / self.grid.volume
+
+    def _reached(self) -> bool:
+        return self._mean() <= self.settings["target"]
+
+    def _record(self, *, searched: bool, before: PassResult) -> None:
+        rec = self.records
+        rec["time"].append(self.time)
+        rec["positions"].append(self.pos.copy())
+        rec["centroids"].append(self.current.centroids)
+        rec["mass"].append(self.current.mass)
+        rec["mean_uncertainty"].append(self._mean())
+        rec["searched"].append(searched)
+        rec["objective"].append(before.objective)
+
+    def _snapshot(self) -> None:
+        # Called once an instant is settled (after its search, if any).
+        keep = self.settings["save_phi"]
+        if keep == "all" or (keep == "searches" and self.records["searched"][-1]):
+            self.snap_time.append(self.time)
+            self.snaps.append(self.phi.astype(np.float32))
+
+    def _overwrite_last(self, *, searched: bool, before: PassResult) -> None:
+        for values in self.records.values():
+            values.pop()
+        self._record(searched=searched, before=before)
+
+    def _converged(self) -> bool:
+        cap = self.settings["max_deploy_steps"]
+        if cap is not None and self.steps_since_search >= cap:
+            return True
+        err = np.linalg.norm(self.pos - self.current.centroids, axis=1)
+        return bool(np.all(err <= self.settings["tolerance"]))
+
+    def _maybe_search_hsds(self) -> None:
+        # HSDS searches at the instant deployment has converged, then steers toward the
+        # centroids of the updated density.
+        if self._converged():
+            before = self.current
+            self.current = self._evaluate(search=True)
+            self.steps_since_search = 0
+            self._overwrite_last(searched=True, before=before)
+            self.done = self._reached()
+
+    def step(self) -> None:
+        if self.steps >= self.n_steps_max:
+            self.done = True
+            return
+        u = self.control.velocity(self.pos, self.current.centroids)
+        self.pos = self.grid.clip(self.pos + self.dt * u)
+        self.steps += 1
+        self.steps_since_search += 1
+        if self.strategy == "hcds":
+            self.current = self._evaluate(search=True)
+            self._record(searched=True, before=self.current)
+            self.done = self._reached()
+        else:
+            self.current = self._evaluate(search=False)
+            self._record(searched=False, before=self.current)
+            self._maybe_search_hsds()
+        self._snapshot()
+        if self.steps >= self.n_steps_max:
+            self.done = True
+
+    def progress(self) -> Progress:
+        return Progress(
+            time=self.time,
+            max_time=self.settings["max_time"],
+            n_searches=int(sum(self.records["searched"])),
+            mean_uncertainty=self.records["mean_uncertainty"][-1],
+            target=self.settings["target"],
+        )
+
+    def result(self) -> SearchResult:
+        rec = self.records
+        if self.settings["save_phi"] == "none":
+            self.snap_time, self.snaps = self.snap_time[:1], self.snaps[:1]
+        return SearchResult(
+            grid=self.grid,
+            sensors=tuple(self.team),
+            strategy=self.strategy,
+            time=np.asarray(rec["time"], dtype=np.float64),
+            positions=np.stack(rec["positions"]),
+            centroids=np.stack(rec["centroids"]),
+            mass=np.stack(rec["mass"]),
+            mean_uncertainty=np.asarray(rec["mean_uncertainty"]),
+            searched=np.asarray(rec["searched"], dtype=bool),
+            objective=np.asarray(rec["objective"]),
+            phi=self.phi,
+            labels=self.current.partition.labels,
+            snapshot_time=np.asarray(self.snap_time, dtype=np.float64),
+            phi_snapshots=np.stack(self.snaps),
+            settings=self.settings,
+        )
+
+
+_RECORDED = (
+    "time",
+    "positions",
+    "centroids",
+    "mass",
+    "mean_uncertainty",
+    "searched",
+    "objective",
+)
