@@ -20,6 +20,7 @@ from .partition import (
     voronoi_pass,
 )
 from .result import SearchResult
+from .scenario import Scenario, ScenarioError, load_scenario, run
 from .sensors import CustomSensor, GaussianSensor, QuadraticSensor, Sensor
 from .strategies import Progress, simulate
 
@@ -37,14 +38,18 @@ __all__ = [
     "Proportional",
     "QuadraticSensor",
     "Saturated",
+    "Scenario",
+    "ScenarioError",
     "SearchResult",
     "Sensor",
     "__version__",
     "centroids",
     "check_positions",
     "gradient",
+    "load_scenario",
     "objective",
     "partition",
+    "run",
     "search",
     "simulate",
     "voronoi_pass",

@@ -1,0 +1,181 @@
+"""The ``gvsearch`` command line."""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+
+from .scenario import ScenarioError, load_scenario
+
+app = typer.Typer(
+    name="gvsearch",
+    help=(
+        "Plan and simulate multi-agent searches with heterogeneous sensors "
+        "(generalized Voronoi partitions, HSDS and HCDS)."
+    ),
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+err = Console(stderr=True)
+
+
+def _fail(message: str, code: int = 1) -> None:
+    err.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
+    raise typer.Exit(code)
+
+
+def _agg() -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+
+
+class ProgressBar:
+    """A rich progress bar that appears only once the work has taken a second."""
+
+    def __init__(self, total: float, *, quiet: bool, label: str = "simulating") -> None:
+        self.total = total
+        self.quiet = quiet
+        self.label = label
+        self.start = time.monotonic()
+        self.bar = None
+        self.task = None
+
+    def update(self, completed: float, status: str = "") -> None:
+        if self.quiet:
+            return
+        if self.bar is None:
+            if time.monotonic() - self.start < 1.0:
+                return
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeElapsedColumn,
+            )
+
+            self.bar = Progress(
+                TextColumn("[bold]{task.description}"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TextColumn("{task.fields[status]}"),
+                TimeElapsedColumn(),
+                console=err,
+            )
+            self.bar.start()
+            self.task = self.bar.add_task(self.label, total=self.total, status=status)
+        self.bar.update(self.task, completed=completed, status=status)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.stop()
+
+
+@app.command()
+def run(
+    scenario: Annotated[Path, typer.Argument(help="Scenario TOML file.")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Folder to write results into.")],
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+    overwrite: Annotated[
+        bool, typer.Option("--overwrite", help="Replace OUT if it already holds files.")
+    ] = False,
+    figures: Annotated[
+        bool, typer.Option("--figures/--no-figures", help="Write the PNG figures.")
+    ] = True,
+) -> None:
+    """Run one scenario and write summary.json, trajectories.csv, uncertainty.csv,
+    result.nc, the resolved scenario.toml and figures into OUT.
+
+    OUT appears only when everything was written: a failed or interrupted run leaves
+    nothing behind.
+    """
+    from .outputs import write_run
+    from .scenario import run as run_scenario
+
+    _agg()
+    try:
+        sc = load_scenario(scenario)
+    except ScenarioError as exc:
+        _fail(f"{scenario}:\n{exc}", code=2)
+    if out.exists() and any(out.iterdir()) and not overwrite:
+        _fail(f"{out} exists and is not empty; pass --overwrite to replace it")
+    steps = max(1, int(sc.strategy.max_time / sc.strategy.dt))
+    bar = ProgressBar(steps, quiet=quiet)
+
+    def report(p) -> None:
+        status = f"searches {p.n_searches}  mean φ {p.mean_uncertainty:.4f}"
+        bar.update(round(p.time / sc.strategy.dt), status)
+
+    try:
+        result = run_scenario(sc, progress=report)
+    except ValueError as exc:
+        bar.close()
+        _fail(str(exc))
+    except KeyboardInterrupt:
+        bar.close()
+        _fail("interrupted; nothing was written", code=130)
+    bar.close()
+    write_run(result, sc, out, figures=figures and sc.output.figures, overwrite=overwrite)
+    s = result.summary()
+    if not quiet:
+        reached = (
+            f"target {s['target']:g} reached at t = {s['time_to_target']:g} after "
+            f"{s['searches_to_target']} searches"
+            if s["reached_target"]
+            else f"target {s['target']:g} not reached"
+        )
+        err.print(
+            f"{s['strategy'].upper()}: {s['time_steps']} steps, {s['n_searches']} searches, "
+            f"final mean uncertainty {s['final_mean_uncertainty']:.4g}; {reached}. "
+            f"Results in {out}/",
+            highlight=False,
+        )
+
+
+@app.command()
+def validate(
+    scenario: Annotated[Path, typer.Argument(help="Scenario TOML file.")],
+) -> None:
+    """Check a scenario file without running it; exits non-zero naming every bad key."""
+    try:
+        sc = load_scenario(scenario)
+    except ScenarioError as exc:
+        _fail(f"{scenario}:\n{exc}", code=2)
+    grid = sc.grid()
+    n = len(sc.agent_list())
+    typer.echo(
+        f"{scenario}: valid — {sc.strategy.name.upper()}, {n} agents, "
+        f"{grid.ndim}-D grid {'x'.join(map(str, grid.shape))}"
+    )
+
+
+@app.command()
+def plot(
+    result_dir: Annotated[Path, typer.Argument(help="A folder written by `gvsearch run`.")],
+) -> None:
+    """(Re)draw the figures of a saved run into its folder."""
+    from .outputs import write_figures
+    from .result import SearchResult
+
+    _agg()
+    nc = result_dir / "result.nc"
+    if not nc.is_file():
+        _fail(f"{nc} not found; give a folder written by `gvsearch run`")
+    for path in write_figures(SearchResult.load(nc), result_dir):
+        typer.echo(str(path))
+
+
+def main() -> None:
+    """Entry point of the ``gvsearch`` script."""
+    app(prog_name="gvsearch")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,336 @@
+"""Figures of the paper's Sections IV.E and X (matplotlib; every function takes ``ax=``).
+
+* :func:`plot_sensors` — effectiveness curves ``k exp(-alpha r^2)`` (Figure "betacases" a-c);
+* :func:`plot_partition` — cells coloured by agent, nodes, parameters, the standard
+  Voronoi partition dotted (Figure "betacases" d-f);
+* :func:`plot_trajectories` — paths, '+' at the start, 'o' at searches (Figure "trajfig");
+* :func:`plot_uncertainty` — mean uncertainty against time or searches (Figure "densfig");
+* :func:`plot_phi` — the density as a heat map with cells and agents on top.
+
+Nothing here selects a matplotlib backend; the command line uses Agg.
+3-D results: trajectories are drawn projected onto the x-y plane; partitions and
+densities need a 2-D grid (slice the 3-D field yourself) and raise ValueError.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.collections import LineCollection
+from matplotlib.colors import ListedColormap
+from numpy.typing import ArrayLike, NDArray
+
+from .grid import Grid
+from .partition import partition
+from .result import SearchResult
+from .sensors import Sensor
+
+__all__ = [
+    "agent_colors",
+    "plot_partition",
+    "plot_phi",
+    "plot_sensors",
+    "plot_trajectories",
+    "plot_uncertainty",
+]
+
+# Okabe & Ito's colour-blind-safe palette (black left out: it marks nodes and lines).
+OKABE_ITO = ("#0072B2", "#E69F00", "#009E73", "#D55E00", "#56B4E9", "#CC79A7", "#F0E442")
+STRATEGY_STYLE = {"hsds": ("#0072B2", "-"), "hcds": ("#D55E00", "--")}
+
+
+def agent_colors(n: int) -> list[str]:
+    """One colour per agent: Okabe-Ito first, then a 20-colour qualitative map."""
+    if n <= len(OKABE_ITO):
+        return list(OKABE_ITO[:n])
+    cmap = plt.get_cmap("tab20")
+    return [matplotlib.colors.to_hex(cmap(i % 20)) for i in range(n)]
+
+
+def _axes(ax: Axes | None) -> Axes:
+    if ax is None:
+        _, ax = plt.subplots(figsize=(5.5, 5))
+    return ax
+
+
+def _need_2d(grid: Grid, what: str) -> None:
+    if grid.ndim != 2:
+        raise ValueError(
+            f"{what} needs a 2-D grid, got {grid.ndim}-D; plot a slice of the field instead"
+        )
+
+
+def _domain(ax: Axes, grid: Grid) -> None:
+    (x0, y0), (x1, y1) = grid.lower[:2], grid.upper[:2]
+    ax.plot([x0, x1, x1, x0, x0], [y0, y0, y1, y1, y0], color="black", lw=1.2)
+    pad = 0.02 * max(x1 - x0, y1 - y0)
+    ax.set_xlim(x0 - pad, x1 + pad)
+    ax.set_ylim(y0 - pad, y1 + pad)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x")
+    ax.set_ylabel("y")
+
+
+def boundary_segments(grid: Grid, labels: NDArray[np.integer]) -> NDArray[np.float64]:
+    """Grid faces between cells of different labels, as segments of shape (n, 2, 2)."""
+    _need_2d(grid, "boundary_segments")
+    (x0, y0), (hx, hy) = grid.lower, grid.spacing
+    segs = []
+    ix, iy = np.nonzero(labels[1:, :] != labels[:-1, :])
+    x = x0 + (ix + 1) * hx
+    segs.append(np.stack([np.c_[x, y0 + iy * hy], np.c_[x, y0 + (iy + 1) * hy]], axis=1))
+    ix, iy = np.nonzero(labels[:, 1:] != labels[:, :-1])
+    y = y0 + (iy + 1) * hy
+    segs.append(np.stack([np.c_[x0 + ix * hx, y], np.c_[x0 + (ix + 1) * hx, y]], axis=1))
+    return np.concatenate(segs)
+
+
+def plot_sensors(
+    sensors: Sequence[Sensor], *, r_max: float = 10.0, ax: Axes | None = None
+) -> list[Any]:
+    """Sensor effectiveness ``f(r) = 1 - beta(r)`` against distance, one curve per sensor.
+
+    Returns
+    -------
+    list of Line2D
+    """
+    ax = _axes(ax)
+    r = np.linspace(0.0, r_max, 400)
+    colors = agent_colors(len(sensors))
+    lines = [
+        ax.plot(r, s.effectiveness(r), color=c, lw=2, label=f"{i}: {s.describe()}")[0]
+        for i, (s, c) in enumerate(zip(sensors, colors))
+    ]
+    ax.set_xlabel("distance r")
+    ax.set_ylabel("effectiveness 1 − β(r)")
+    ax.set_title("Sensor effectiveness")
+    ax.set_xlim(0, r_max)
+    ax.set_ylim(bottom=0)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return lines
+
+
+def plot_partition(
+    grid: Grid,
+    positions: ArrayLike,
+    sensors: Sequence[Sensor],
+    *,
+    labels: NDArray[np.integer] | None = None,
+    standard: bool = True,
+    annotate: bool = True,
+    ax: Axes | None = None,
+) -> dict[str, Any]:
+    """The generalized Voronoi partition: cells by agent, '*' nodes, parameters.
+
+    Parameters
+    ----------
+    grid : Grid (2-D)
+    positions : array_like of shape (n_agents, 2)
+    sensors : sequence of Sensor
+    labels : ndarray of ``grid.shape``, optional
+        A partition already computed; computed here when omitted.
+    standard : bool, default True
+        Overlay the standard (nearest-node) Voronoi partition as dotted lines.
+    annotate : bool, default True
+        Write each node's parameters beside it.
+
+    Returns
+    -------
+    dict
+        Artists: ``cells`` (AxesImage), ``boundaries`` and ``standard`` (LineCollection),
+        ``nodes`` (PathCollection), ``labels`` (list of Text).
+    """
+    _need_2d(grid, "plot_partition")
+    ax = _axes(ax)
+    pos = np.asarray(positions, dtype=float)
+    if labels is None:
+        labels = partition(grid, pos, sensors).labels
+    colors = agent_colors(len(sensors))
+    cmap = ListedColormap(["#FFFFFF", *colors])
+    extent = (grid.lower[0], grid.upper[0], grid.lower[1], grid.upper[1])
+    out: dict[str, Any] = {}
+    out["cells"] = ax.imshow(
+        (labels + 1).T,
+        origin="lower",
+        extent=extent,
+        cmap=cmap,
+        vmin=0,
+        vmax=len(sensors),
+        alpha=0.55,
+        interpolation="nearest",
+    )
+    out["boundaries"] = ax.add_collection(
+        LineCollection(boundary_segments(grid, labels), colors="black", linewidths=0.8)
+    )
+    if standard and len(sensors) > 1:
+        from scipy.spatial import cKDTree
+
+        plain = cKDTree(pos).query(grid.points())[1].reshape(grid.shape)
+        out["standard"] = ax.add_collection(
+            LineCollection(
+                boundary_segments(grid, plain), colors="0.3", linewidths=0.8, linestyles=":"
+            )
+        )
+    out["nodes"] = ax.scatter(pos[:, 0], pos[:, 1], marker="*", s=120, c="black", zorder=5)
+    out["labels"] = []
+    if annotate:
+        for i, (p, s) in enumerate(zip(pos, sensors)):
+            out["labels"].append(
+                ax.annotate(
+                    f"{i}: {s.describe()}",
+                    p[:2],
+                    xytext=(5, 5),
+                    textcoords="offset points",
+                    fontsize=8,
+                    zorder=6,
+                    bbox={"boxstyle": "round,pad=0.2", "fc": "white", "alpha": 0.7},
+                )
+            )
+    _domain(ax, grid)
+    ax.set_title("Generalized Voronoi partition")
+    return out
+
+
+def plot_trajectories(result: SearchResult, *, ax: Axes | None = None) -> dict[str, Any]:
+    """Agent paths: '+' at the start, 'o' at each search instant, one colour per agent.
+
+    3-D results are projected onto the x-y plane.
+
+    Returns
+    -------
+    dict
+        ``paths`` (list of Line2D), ``starts`` and ``searches`` (lists of Line2D).
+    """
+    ax = _axes(ax)
+    pos = result.positions
+    colors = agent_colors(result.n_agents)
+    out: dict[str, Any] = {"paths": [], "starts": [], "searches": []}
+    for i in range(result.n_agents):
+        c = colors[i]
+        out["paths"].append(
+            ax.plot(pos[:, i, 0], pos[:, i, 1], color=c, lw=1.6, label=f"agent {i}")[0]
+        )
+        out["starts"].append(
+            ax.plot(pos[0, i, 0], pos[0, i, 1], "+", color="black", ms=10, mew=2)[0]
+        )
+        s = result.searched
+        out["searches"].append(
+            ax.plot(pos[s, i, 0], pos[s, i, 1], "o", mfc="none", mec=c, ms=5, mew=1.2)[0]
+        )
+        # Starts are often bunched together: fan the labels out around them.
+        angle = 2 * np.pi * (i + 0.5) / result.n_agents
+        ax.annotate(
+            result.sensors[i].describe(),
+            pos[0, i, :2],
+            fontsize=7,
+            color=c,
+            xytext=(28 * np.cos(angle), 28 * np.sin(angle)),
+            textcoords="offset points",
+            ha="left" if np.cos(angle) >= 0 else "right",
+            va="center",
+            arrowprops={"arrowstyle": "-", "color": c, "lw": 0.6},
+        )
+    _domain(ax, result.grid)
+    ax.set_title(f"{result.strategy.upper()} trajectories ({result.n_searches} searches)")
+    ax.legend(fontsize=8, loc="upper right")
+    return out
+
+
+def plot_uncertainty(
+    results: SearchResult | Sequence[SearchResult],
+    *,
+    against: str = "time",
+    ax: Axes | None = None,
+) -> list[Any]:
+    """Mean uncertainty against time steps or number of searches; 'o' marks searches.
+
+    Parameters
+    ----------
+    results : SearchResult or sequence of them
+        Typically an HSDS and an HCDS run of the same scenario.
+    against : {"time", "searches"}
+
+    Returns
+    -------
+    list of Line2D
+    """
+    if against not in ("time", "searches"):
+        raise ValueError(f"against must be 'time' or 'searches', got {against!r}")
+    ax = _axes(ax)
+    runs = [results] if isinstance(results, SearchResult) else list(results)
+    lines = []
+    for res in runs:
+        color, style = STRATEGY_STYLE.get(res.strategy, ("black", "-"))
+        if against == "time":
+            x, y = res.time, res.mean_uncertainty
+            marks = res.searched
+        else:
+            # One point per search (and the start): the density after n searches.
+            keep = np.r_[True, res.searched[1:]] | res.searched
+            x, y = res.search_count[keep], res.mean_uncertainty[keep]
+            marks = np.ones(x.size, dtype=bool)
+        lines.append(ax.plot(x, y, style, color=color, lw=1.8, label=res.strategy.upper())[0])
+        lines.append(ax.plot(x[marks], y[marks], "o", color=color, ms=3.5, mfc="none")[0])
+        if res.target is not None:
+            ax.axhline(res.target, color="0.5", lw=0.8, ls=":")
+    ax.set_xlabel("time" if against == "time" else "number of searches")
+    ax.set_ylabel("mean uncertainty")
+    ax.set_ylim(bottom=0)
+    ax.set_title("Mean uncertainty vs " + ("time" if against == "time" else "searches"))
+    ax.grid(alpha=0.3)
+    ax.legend()
+    return lines
+
+
+def plot_phi(
+    result: SearchResult, *, snapshot: int = -1, ax: Axes | None = None
+) -> dict[str, Any]:
+    """The uncertainty density at a saved instant, with the partition and the agents.
+
+    Parameters
+    ----------
+    result : SearchResult (2-D)
+    snapshot : int, default -1
+        Index into ``result.snapshot_time``; -1 is the last saved density.
+
+    Returns
+    -------
+    dict
+        ``image`` (AxesImage), ``colorbar``, ``boundaries``, ``agents``.
+    """
+    grid = result.grid
+    _need_2d(grid, "plot_phi")
+    ax = _axes(ax)
+    n = result.snapshot_time.size
+    if not -n <= snapshot < n:
+        raise ValueError(f"snapshot {snapshot} out of range: {n} densities were saved")
+    t = result.snapshot_time[snapshot]
+    phi = result.phi_snapshots[snapshot]
+    i = int(np.flatnonzero(result.time == t)[-1])
+    pos = result.positions[i]
+    labels = partition(grid, pos, result.sensors).labels
+    extent = (grid.lower[0], grid.upper[0], grid.lower[1], grid.upper[1])
+    out: dict[str, Any] = {}
+    out["image"] = ax.imshow(
+        phi.T,
+        origin="lower",
+        extent=extent,
+        cmap="viridis",
+        vmin=0,
+        vmax=max(1e-12, float(result.phi_snapshots[0].max())),
+    )
+    out["colorbar"] = ax.figure.colorbar(out["image"], ax=ax, label="uncertainty φ", shrink=0.85)
+    out["boundaries"] = ax.add_collection(
+        LineCollection(boundary_segments(grid, labels), colors="white", linewidths=0.7)
+    )
+    colors = agent_colors(result.n_agents)
+    out["agents"] = ax.scatter(pos[:, 0], pos[:, 1], c=colors, edgecolors="black", s=60, zorder=5)
+    _domain(ax, grid)
+    ax.set_title(f"Uncertainty at t = {t:g}")
+    return out

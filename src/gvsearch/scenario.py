@@ -1,0 +1,492 @@
+"""Scenario files: a whole search experiment in one validated TOML document.
+
+A scenario names the domain, the initial uncertainty density, the agents and their
+sensors, the strategy and the control law (see ``docs/scenarios.md`` and
+``examples/``). :func:`load_scenario` validates a file into a frozen :class:`Scenario`;
+every problem is reported as a :class:`ScenarioError` naming the key path and value.
+"""
+
+from __future__ import annotations
+
+import os
+import tomllib
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Discriminator,
+    Field,
+    NonNegativeFloat,
+    PositiveFloat,
+    PositiveInt,
+    PrivateAttr,
+    Tag,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
+
+from .control import ConstantSpeed, ControlLaw, Proportional, Saturated
+from .grid import Grid
+from .result import SearchResult
+from .sensors import GaussianSensor, QuadraticSensor, Sensor
+
+__all__ = ["Scenario", "ScenarioError", "load_scenario", "run"]
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot be run; the message names each offending key and value."""
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+Unit = Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)]
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+
+
+class DomainSpec(_Model):
+    """The box Q and its grid: ``lower``, ``upper`` corners and ``cells`` per axis."""
+
+    lower: list[Finite]
+    upper: list[Finite]
+    cells: list[PositiveInt]
+
+    @model_validator(mode="after")
+    def _grid_is_valid(self) -> DomainSpec:
+        self.grid()
+        return self
+
+    def grid(self) -> Grid:
+        return Grid(self.lower, self.upper, self.cells)
+
+
+class UniformDensity(_Model):
+    """The same uncertainty ``value`` everywhere."""
+
+    kind: Literal["uniform"] = "uniform"
+    value: Unit = 1.0
+
+    def field(self, grid: Grid, base_dir: Path) -> NDArray[np.float64]:
+        return grid.uniform(self.value)
+
+
+class MixtureComponent(_Model):
+    """One bump ``weight * exp(-0.5 (q - mean)' S^-1 (q - mean))``; S = sigma^2 I or given."""
+
+    mean: list[Finite]
+    sigma: PositiveFloat | None = None
+    covariance: list[list[Finite]] | None = None
+    weight: Unit = 1.0
+
+    @model_validator(mode="after")
+    def _one_spread(self) -> MixtureComponent:
+        if (self.sigma is None) == (self.covariance is None):
+            raise ValueError("give exactly one of sigma and covariance")
+        if self.covariance is not None:
+            cov = np.asarray(self.covariance, dtype=float)
+            d = len(self.mean)
+            if cov.shape != (d, d):
+                raise ValueError(f"covariance must be {d} x {d}, got shape {cov.shape}")
+            if not np.allclose(cov, cov.T) or np.any(np.linalg.eigvalsh(cov) <= 0):
+                raise ValueError("covariance must be symmetric positive definite")
+        return self
+
+    def inverse_covariance(self, ndim: int) -> NDArray[np.float64]:
+        if self.covariance is not None:
+            return np.linalg.inv(np.asarray(self.covariance, dtype=float))
+        return np.eye(ndim) / self.sigma**2  # type: ignore[operator]
+
+
+class MixtureDensity(_Model):
+    """``floor`` plus a sum of Gaussian bumps, clipped into [0, 1]."""
+
+    kind: Literal["gaussian_mixture"]
+    components: list[MixtureComponent] = Field(min_length=1)
+    floor: Unit = 0.0
+
+    def field(self, grid: Grid, base_dir: Path) -> NDArray[np.float64]:
+        pts = grid.points()
+        total = np.full(grid.n_cells, self.floor)
+        for comp in self.components:
+            if len(comp.mean) != grid.ndim:
+                raise ValueError(
+                    f"a component mean has {len(comp.mean)} coordinates; the domain has "
+                    f"{grid.ndim} dimensions"
+                )
+            diff = pts - np.asarray(comp.mean)
+            quad = np.einsum("ni,ij,nj->n", diff, comp.inverse_covariance(grid.ndim), diff)
+            total += comp.weight * np.exp(-0.5 * quad)
+        return np.clip(total, 0.0, 1.0).reshape(grid.shape)
+
+
+class FileDensity(_Model):
+    """A ``.npy`` array of the grid's shape, values in [0, 1]; ``path`` is relative to
+    the scenario file."""
+
+    kind: Literal["file"]
+    path: str
+
+    def field(self, grid: Grid, base_dir: Path) -> NDArray[np.float64]:
+        path = Path(self.path)
+        path = path if path.is_absolute() else base_dir / path
+        if not path.is_file():
+            raise ValueError(f"file not found: {path}")
+        try:
+            arr = np.load(path, allow_pickle=False)
+        except (OSError, ValueError) as exc:
+            raise ValueError(f"cannot read {path} as a .npy array: {exc}") from None
+        if arr.shape != grid.shape:
+            raise ValueError(
+                f"{path} holds an array of shape {arr.shape}; domain.cells is {grid.shape}"
+            )
+        arr = np.asarray(arr, dtype=np.float64)
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"{path} holds NaN or infinite values")
+        if arr.min() < 0 or arr.max() > 1:
+            raise ValueError(
+                f"{path} holds values in [{arr.min():g}, {arr.max():g}]; uncertainty must "
+                "lie in [0, 1]"
+            )
+        return arr
+
+
+Density = Annotated[UniformDensity | MixtureDensity | FileDensity, Field(discriminator="kind")]
+
+
+class GaussianSpec(_Model):
+    """``beta = 1 - k exp(-alpha r^2)``, optional range ``radius``."""
+
+    kind: Literal["gaussian"]
+    k: Annotated[float, Field(gt=0.0, lt=1.0, allow_inf_nan=False)]
+    alpha: Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
+    radius: PositiveFloat | None = None
+
+    def build(self) -> Sensor:
+        return GaussianSensor(self.k, self.alpha, self.radius)
+
+
+class QuadraticSpec(_Model):
+    """``f = -r^2`` (deploy only: Lloyd's algorithm)."""
+
+    kind: Literal["quadratic"]
+    radius: PositiveFloat | None = None
+
+    def build(self) -> Sensor:
+        return QuadraticSensor(self.radius)
+
+
+SensorSpec = Annotated[GaussianSpec | QuadraticSpec, Field(discriminator="kind")]
+
+
+class AgentSpec(_Model):
+    """One agent: where it starts, its sensor, and its own speed limits."""
+
+    position: list[Finite]
+    sensor: SensorSpec
+    max_speed: PositiveFloat | None = None
+    speed: PositiveFloat | None = None
+
+
+Range = Annotated[list[Finite], Field(min_length=2, max_length=2)]
+
+
+class AgentGenerator(_Model):
+    """``count`` agents drawn from ``seed``: k and alpha fixed or uniform in a range,
+    positions random in the domain (or a sub-box) or given."""
+
+    count: PositiveInt
+    seed: int = 0
+    k: Finite | Range = 0.8
+    alpha: Finite | Range = 0.1
+    radius: PositiveFloat | None = None
+    positions: Literal["random"] | list[list[Finite]] = "random"
+    region_lower: list[Finite] | None = None
+    region_upper: list[Finite] | None = None
+    max_speed: PositiveFloat | None = None
+    speed: PositiveFloat | None = None
+
+    @field_validator("k", "alpha")
+    @classmethod
+    def _ordered(cls, v: float | list[float]) -> float | list[float]:
+        if isinstance(v, list) and v[0] > v[1]:
+            raise ValueError(f"a range must be [low, high], got {v}")
+        return v
+
+    def expand(self, grid: Grid) -> list[AgentSpec]:
+        rng = np.random.default_rng(self.seed)
+
+        def draw(v: float | list[float]) -> NDArray[np.float64]:
+            if isinstance(v, list):
+                return rng.uniform(v[0], v[1], self.count)
+            return np.full(self.count, float(v))
+
+        ks, alphas = draw(self.k), draw(self.alpha)
+        if self.positions == "random":
+            lo = grid.lower if self.region_lower is None else np.asarray(self.region_lower)
+            hi = grid.upper if self.region_upper is None else np.asarray(self.region_upper)
+            pos = lo + rng.random((self.count, grid.ndim)) * (hi - lo)
+        else:
+            pos = np.asarray(self.positions, dtype=float)
+            if pos.shape[0] != self.count:
+                raise ValueError(f"positions lists {pos.shape[0]} points for count {self.count}")
+        sensor = {"kind": "gaussian", "radius": self.radius}
+        return [
+            AgentSpec(
+                position=[float(x) for x in p],
+                sensor={**sensor, "k": float(k), "alpha": float(a)},  # type: ignore[arg-type]
+                max_speed=self.max_speed,
+                speed=self.speed,
+            )
+            for p, k, a in zip(pos, ks, alphas)
+        ]
+
+
+Agents = Annotated[
+    Annotated[list[AgentSpec], Tag("list")] | Annotated[AgentGenerator, Tag("generate")],
+    Discriminator(lambda v: "generate" if isinstance(v, dict | AgentGenerator) else "list"),
+]
+
+
+class StrategySpec(_Model):
+    """Which strategy, and when it searches and stops."""
+
+    name: Literal["hsds", "hcds"]
+    tolerance: NonNegativeFloat = 0.01
+    target: NonNegativeFloat = 0.05
+    max_time: NonNegativeFloat = 500.0
+    dt: PositiveFloat = 1.0
+    max_deploy_steps: PositiveInt | None = None
+
+
+class ControlSpec(_Model):
+    """The control law and its parameters."""
+
+    law: Literal["proportional", "saturated", "constant_speed"] = "proportional"
+    gain: PositiveFloat = 0.5
+    max_speed: PositiveFloat | None = None
+    speed: PositiveFloat | None = None
+    slow_radius: PositiveFloat = 1.0
+
+
+class OutputSpec(_Model):
+    """What ``gvsearch run`` keeps."""
+
+    save_phi: Literal["none", "searches", "all"] = "searches"
+    figures: bool = True
+
+
+class Scenario(_Model):
+    """A validated, frozen scenario. Build one with :func:`load_scenario`."""
+
+    name: str | None = None
+    description: str | None = None
+    domain: DomainSpec
+    density: Density = UniformDensity()
+    agents: Agents
+    strategy: StrategySpec
+    control: ControlSpec = ControlSpec()
+    output: OutputSpec = OutputSpec()
+    backend: Literal["numba", "numpy"] = "numba"
+    _base_dir: Path = PrivateAttr(default_factory=Path.cwd)
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Scenario:
+        grid = self.domain.grid()
+        agents = self.agent_list()
+        if not agents:
+            raise ValueError("agents: at least one agent is needed")
+        for i, a in enumerate(agents):
+            if len(a.position) != grid.ndim:
+                raise ValueError(
+                    f"agents[{i}].position: {a.position} has {len(a.position)} coordinates; "
+                    f"the domain has {grid.ndim}"
+                )
+            p = np.asarray(a.position)
+            if not grid.contains(p[None])[0]:
+                raise ValueError(
+                    f"agents[{i}].position: {a.position} lies outside the domain "
+                    f"[{grid.lower.tolist()}, {grid.upper.tolist()}]"
+                )
+        seen: dict[tuple[float, ...], int] = {}
+        for i, a in enumerate(agents):
+            key = tuple(a.position)
+            if key in seen:
+                raise ValueError(f"agents[{i}].position: {a.position} repeats agents[{seen[key]}]")
+            seen[key] = i
+        for i, a in enumerate(agents):
+            if not a.sensor.build().can_search:
+                raise ValueError(f"agents[{i}].sensor: a {a.sensor.kind} sensor cannot search")
+        law = self.control.law
+        for attr, needed in (("max_speed", "saturated"), ("speed", "constant_speed")):
+            if law == needed and getattr(self.control, attr) is None:
+                missing = [i for i, a in enumerate(agents) if getattr(a, attr) is None]
+                if missing:
+                    raise ValueError(
+                        f"control.{attr}: the {needed} law needs {attr}, in [control] or on "
+                        f"every agent (missing for agents {missing})"
+                    )
+        return self
+
+    # ------------------------------------------------------------------ builders
+
+    def agent_list(self) -> list[AgentSpec]:
+        """The agents, generated ones drawn from their seed."""
+        if isinstance(self.agents, AgentGenerator):
+            return self.agents.expand(self.domain.grid())
+        return list(self.agents)
+
+    def grid(self) -> Grid:
+        return self.domain.grid()
+
+    def sensors(self) -> list[Sensor]:
+        return [a.sensor.build() for a in self.agent_list()]
+
+    def positions(self) -> NDArray[np.float64]:
+        return np.array([a.position for a in self.agent_list()], dtype=np.float64)
+
+    def initial_density(self) -> NDArray[np.float64]:
+        """The initial uncertainty field; raises ScenarioError naming ``density``."""
+        try:
+            return self.density.field(self.grid(), self._base_dir)
+        except ValueError as exc:
+            key = "density.path" if isinstance(self.density, FileDensity) else "density"
+            raise ScenarioError(f"{key}: {exc}") from None
+
+    def control_law(self) -> ControlLaw:
+        c = self.control
+        agents = self.agent_list()
+
+        def per_agent(attr: str) -> float | list[float]:
+            own = [getattr(a, attr) for a in agents]
+            if all(v is None for v in own):
+                return getattr(c, attr)
+            default = getattr(c, attr)
+            return [default if v is None else v for v in own]
+
+        if c.law == "saturated":
+            return Saturated(c.gain, per_agent("max_speed"))  # type: ignore[arg-type]
+        if c.law == "constant_speed":
+            return ConstantSpeed(per_agent("speed"), c.slow_radius)  # type: ignore[arg-type]
+        return Proportional(c.gain)
+
+    def simulate_kwargs(self) -> dict[str, Any]:
+        s = self.strategy
+        return {
+            "strategy": s.name,
+            "control": self.control_law(),
+            "dt": s.dt,
+            "tolerance": s.tolerance,
+            "target": s.target,
+            "max_time": s.max_time,
+            "max_deploy_steps": s.max_deploy_steps,
+            "save_phi": self.output.save_phi,
+            "backend": self.backend,
+        }
+
+    def resolved(self) -> Scenario:
+        """The same scenario with generated agents written out and defaults filled in."""
+        data = self.model_dump(mode="json")
+        data["agents"] = [a.model_dump(mode="json") for a in self.agent_list()]
+        if isinstance(self.density, FileDensity):
+            p = Path(self.density.path)
+            data["density"]["path"] = str(p if p.is_absolute() else (self._base_dir / p))
+        return from_dict(data, base_dir=self._base_dir)
+
+    def to_toml(self) -> str:
+        """TOML text of :meth:`resolved` that :func:`load_scenario` reads back."""
+        import tomli_w
+
+        return tomli_w.dumps(_drop_none(self.resolved().model_dump(mode="json")))
+
+
+def _drop_none(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {k: _drop_none(v) for k, v in value.items() if v is not None}
+    if isinstance(value, list):
+        return [_drop_none(v) for v in value]
+    return value
+
+
+_TAGS = {"list", "generate", "gaussian", "quadratic", "uniform", "gaussian_mixture", "file"}
+
+
+def _key_path(loc: tuple[Any, ...]) -> str:
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        elif part in _TAGS or str(part).startswith(("function-", "list[", "union[")):
+            continue
+        else:
+            out += f".{part}" if out else str(part)
+    return out
+
+
+def format_validation_error(exc: ValidationError) -> str:
+    """One line per problem: ``key.path: what is wrong (got value)``."""
+    lines = []
+    for err in exc.errors():
+        key = _key_path(tuple(err["loc"]))
+        msg = err["msg"].removeprefix("Value error, ")
+        if err["type"] == "extra_forbidden":
+            msg = "unknown key"
+        elif err["type"] == "missing":
+            msg = "required key is missing"
+        text = f"{key}: {msg}" if key else msg
+        if err["type"] not in ("value_error", "missing", "assertion_error") and "input" in err:
+            text += f" (got {err['input']!r})"
+        lines.append(text)
+    return "\n".join(dict.fromkeys(lines))
+
+
+def from_dict(data: dict[str, Any], *, base_dir: str | os.PathLike[str] | None = None) -> Scenario:
+    """Validate a scenario given as a dictionary (the parsed TOML)."""
+    try:
+        scenario = Scenario.model_validate(data)
+    except ValidationError as exc:
+        raise ScenarioError(format_validation_error(exc)) from None
+    scenario._base_dir = Path.cwd() if base_dir is None else Path(base_dir).resolve()
+    return scenario
+
+
+def load_scenario(path: str | os.PathLike[str]) -> Scenario:
+    """Read and validate a scenario TOML file.
+
+    Raises
+    ------
+    ScenarioError
+        If the file is missing, is not TOML, or any key is wrong; the message names
+        the key path and the value.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise ScenarioError(f"scenario file not found: {p}")
+    try:
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{p} is not valid TOML: {exc}") from None
+    except UnicodeDecodeError:
+        raise ScenarioError(f"{p} is not a UTF-8 text file") from None
+    scenario = from_dict(data, base_dir=p.parent)
+    scenario.initial_density()  # a missing or malformed density file is a scenario error
+    return scenario
+
+
+def run(scenario: Scenario, **options: Any) -> SearchResult:
+    """Simulate a scenario; ``options`` override :func:`gvsearch.simulate` arguments."""
+    from .strategies import simulate
+
+    kwargs = scenario.simulate_kwargs() | options
+    return simulate(
+        scenario.grid(),
+        scenario.sensors(),
+        scenario.positions(),
+        scenario.initial_density(),
+        **kwargs,
+    )

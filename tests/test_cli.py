@@ -1,0 +1,144 @@
+"""The command line end to end through typer's CliRunner."""
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+import gvsearch as gv
+from gvsearch.cli import app
+
+EXAMPLES = sorted((Path(__file__).parent.parent / "examples").glob("*.toml"))
+runner = CliRunner()
+
+
+def coarse(path: Path, tmp_path: Path) -> Path:
+    """The example on a coarser grid with a shorter horizon, so the suite stays quick."""
+    text = path.read_text()
+    text = text.replace("cells = [200, 200]", "cells = [50, 50]")
+    text = text.replace("cells = [60, 60, 30]", "cells = [20, 20, 10]")
+    text = text.replace("max_time = 500", "max_time = 80").replace(
+        "max_time = 300", "max_time = 60"
+    )
+    out = tmp_path / path.name
+    out.write_text(text)
+    return out
+
+
+@pytest.mark.parametrize("example", EXAMPLES, ids=lambda p: p.stem)
+def test_run_writes_every_output(example, tmp_path):
+    scen = coarse(example, tmp_path)
+    out = tmp_path / "out"
+    r = runner.invoke(app, ["run", str(scen), "--out", str(out), "--quiet"])
+    assert r.exit_code == 0, r.output
+    names = {p.name for p in out.iterdir()}
+    assert {
+        "summary.json",
+        "trajectories.csv",
+        "uncertainty.csv",
+        "result.nc",
+        "scenario.toml",
+        "trajectories.png",
+        "uncertainty.png",
+    } <= names
+    summary = json.loads((out / "summary.json").read_text())
+    for key in (
+        "strategy",
+        "time_steps",
+        "n_searches",
+        "final_mean_uncertainty",
+        "time_to_target",
+        "searches_to_target",
+        "path_length",
+    ):
+        assert key in summary
+    with (out / "trajectories.csv").open() as fh:
+        rows = list(csv.reader(fh))
+    ndim = gv.load_scenario(scen).grid().ndim
+    assert rows[0] == ["time", "agent", "x", "y", *(["z"] if ndim == 3 else []), "searched"]
+    assert len(rows) - 1 == (summary["time_steps"] + 1) * summary["n_agents"]
+    with (out / "uncertainty.csv").open() as fh:
+        urows = list(csv.reader(fh))
+    assert urows[0] == ["time", "mean_uncertainty", "searched"]
+    assert float(urows[-1][1]) == pytest.approx(summary["final_mean_uncertainty"])
+    # The resolved scenario reproduces the run.
+    again = gv.run(gv.load_scenario(out / "scenario.toml"))
+    assert again.summary() == gv.SearchResult.load(out / "result.nc").summary()
+    if ndim == 2:
+        assert {"partition.png", "phi.png"} <= names
+
+
+BAD = {
+    "k out of range": (("k = 0.8, alpha = 0.6", "k = 1.2, alpha = 0.6"), "sensor.k"),
+    "unknown key": (("[control]", "[control]\ngian = 3"), "control.gian: unknown key"),
+    "wrong type": (("max_time = 500", 'max_time = "long"'), "strategy.max_time"),
+    "outside": (("position = [1.0, 1.0]", "position = [-1.0, 1.0]"), "lies outside"),
+    "density shape": (
+        ('kind = "uniform"\nvalue = 1.0', 'kind = "file"\npath = "d.npy"'),
+        "density.path",
+    ),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD))
+def test_bad_scenario_exits_nonzero_and_writes_nothing(case, tmp_path):
+    import numpy as np
+
+    (old, new), needle = BAD[case]
+    text = (Path(__file__).parent.parent / "examples/paper_case1_hsds.toml").read_text()
+    assert old in text
+    np.save(tmp_path / "d.npy", np.ones((3, 3)))
+    scen = tmp_path / "bad.toml"
+    scen.write_text(text.replace(old, new, 1))
+    out = tmp_path / "out"
+    r = runner.invoke(app, ["run", str(scen), "--out", str(out)])
+    assert r.exit_code == 2
+    assert needle in r.output
+    assert "Traceback" not in r.output
+    assert not out.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.toml", "d.npy"]
+    v = runner.invoke(app, ["validate", str(scen)])
+    assert v.exit_code == 2 and needle in v.output
+
+
+def test_missing_scenario_file(tmp_path):
+    r = runner.invoke(app, ["run", str(tmp_path / "none.toml"), "--out", str(tmp_path / "o")])
+    assert r.exit_code == 2 and "scenario file not found" in r.output
+
+
+def test_existing_output_is_kept_unless_overwrite(tmp_path):
+    scen = coarse(EXAMPLES[0], tmp_path)
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "precious.txt").write_text("keep me")
+    r = runner.invoke(app, ["run", str(scen), "--out", str(out), "-q"])
+    assert r.exit_code == 1 and "--overwrite" in r.output
+    assert (out / "precious.txt").read_text() == "keep me"
+    r = runner.invoke(
+        app, ["run", str(scen), "--out", str(out), "-q", "--overwrite", "--no-figures"]
+    )
+    assert r.exit_code == 0
+    assert not (out / "precious.txt").exists() and (out / "summary.json").exists()
+    assert not any(p.suffix == ".png" for p in out.iterdir())
+
+
+def test_validate_and_plot(tmp_path):
+    scen = coarse(EXAMPLES[0], tmp_path)
+    r = runner.invoke(app, ["validate", str(scen)])
+    assert r.exit_code == 0 and "valid" in r.output
+    out = tmp_path / "out"
+    runner.invoke(app, ["run", str(scen), "--out", str(out), "-q", "--no-figures"])
+    r = runner.invoke(app, ["plot", str(out)])
+    assert r.exit_code == 0
+    assert (out / "trajectories.png").stat().st_size > 1000
+
+
+def test_help_describes_every_command():
+    r = runner.invoke(app, ["--help"])
+    assert r.exit_code == 0
+    for cmd in ("run", "validate", "plot"):
+        assert cmd in r.output
+        h = runner.invoke(app, [cmd, "--help"])
+        assert h.exit_code == 0 and "Usage" in h.output
