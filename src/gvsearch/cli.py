@@ -172,6 +172,73 @@ def plot(
         typer.echo(str(path))
 
 
+@app.command()
+def animate(
+    result_dir: Annotated[Path, typer.Argument(help="A folder written by `gvsearch run`.")],
+    fmt: Annotated[str, typer.Option("--format", "-f", help="gif or mp4.")] = "gif",
+    fps: Annotated[int, typer.Option(help="Frames per second.", min=1)] = 8,
+    every: Annotated[int, typer.Option(help="Draw every N-th time instant.", min=1)] = 1,
+    out: Annotated[
+        Path | None, typer.Option("--out", "-o", help="Output file [RESULT_DIR/animation.FMT].")
+    ] = None,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+) -> None:
+    """Render a saved 2-D run over time: density, cell boundaries, agents and trails.
+
+    GIF through Pillow; MP4 through the ffmpeg that imageio-ffmpeg bundles.
+    """
+    from .plot import animate as render
+    from .result import SearchResult
+
+    _agg()
+    if fmt not in ("gif", "mp4"):
+        _fail(f"--format must be gif or mp4, got {fmt!r}", code=2)
+    nc = result_dir / "result.nc"
+    if not nc.is_file():
+        _fail(f"{nc} not found; give a folder written by `gvsearch run`")
+    target = out or result_dir / f"animation.{fmt}"
+    if target.suffix.lower() != f".{fmt}":
+        _fail(f"--out {target} does not end in .{fmt}", code=2)
+    result = SearchResult.load(nc)
+    bar = ProgressBar(result.time.size, quiet=quiet, label="rendering")
+    try:
+        render(
+            result,
+            target,
+            fps=fps,
+            every=every,
+            progress=lambda done, total: bar.update(done, f"frame {done}/{total}"),
+        )
+    except (ValueError, ImportError) as exc:
+        bar.close()
+        _fail(str(exc))
+    bar.close()
+    typer.echo(str(target))
+
+
+@app.command()
+def reproduce(
+    out: Annotated[Path, typer.Option("--out", "-o", help="Folder for figures and claims.")],
+    cells: Annotated[int, typer.Option(help="Grid cells per side.", min=10)] = 200,
+    dpi: Annotated[int, typer.Option(help="Resolution of the figures.", min=20)] = 100,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress messages.")] = False,
+) -> None:
+    """Regenerate the paper's experiments (Sections IV.E and X): partition, trajectory
+    and uncertainty figures, and claims.csv / claims.md checking each claim.
+
+    Exits 1 if any claim does not hold.
+    """
+    from .reproduce import reproduce as run_all
+
+    _agg()
+    say = None if quiet else lambda m: err.print(f"  {m}")
+    claims = run_all(out, cells=cells, dpi=dpi, progress=say)
+    held = sum(c.holds for c in claims)
+    typer.echo(f"{held} of {len(claims)} claims hold; see {out / 'claims.md'}")
+    if held < len(claims):
+        raise typer.Exit(1)
+
+
 def main() -> None:
     """Entry point of the ``gvsearch`` script."""
     app(prog_name="gvsearch")

@@ -14,7 +14,9 @@ densities need a 2-D grid (slice the 3-D field yourself) and raise ValueError.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import os
+from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any
 
 import matplotlib
@@ -32,6 +34,7 @@ from .sensors import Sensor
 
 __all__ = [
     "agent_colors",
+    "animate",
     "plot_partition",
     "plot_phi",
     "plot_sensors",
@@ -334,3 +337,122 @@ def plot_phi(
     _domain(ax, grid)
     ax.set_title(f"Uncertainty at t = {t:g}")
     return out
+
+
+def phi_at(result: SearchResult, index: int) -> NDArray[np.float32]:
+    """The density at time instant ``index``, from the saved snapshots.
+
+    phi changes only at searches, so snapshots taken at every search (``save_phi`` of
+    ``"searches"`` or ``"all"``) give the density at every instant.
+    """
+    if result.settings.get("save_phi") == "none" and result.n_searches:
+        raise ValueError(
+            "this run kept no densities (save_phi = 'none'); rerun with "
+            "save_phi = 'searches' to animate or plot it over time"
+        )
+    t = result.time[index]
+    j = int(np.searchsorted(result.snapshot_time, t, side="right")) - 1
+    return result.phi_snapshots[max(j, 0)]
+
+
+def animate(
+    result: SearchResult,
+    path: str | os.PathLike[str],
+    *,
+    fps: int = 8,
+    every: int = 1,
+    dpi: int = 80,
+    progress: Callable[[int, int], None] | None = None,
+) -> Path:
+    """Render a 2-D run over time: phi, cell boundaries, agents and their trails.
+
+    Parameters
+    ----------
+    result : SearchResult (2-D, with densities saved at searches)
+    path : path ending in ``.gif`` (Pillow) or ``.mp4`` (imageio-ffmpeg's ffmpeg)
+    fps : int, default 8
+    every : int, default 1
+        Draw every ``every``-th time instant (the last is always drawn).
+    dpi : int, default 80
+    progress : callable, optional
+        Called as ``progress(done, total)`` after each frame.
+
+    Returns
+    -------
+    Path
+        ``path``, written atomically.
+    """
+    import matplotlib.pyplot as plt
+    from matplotlib import animation, patheffects
+
+    from ._io import atomic_write
+
+    grid = result.grid
+    _need_2d(grid, "animate")
+    path = Path(path)
+    fmt = path.suffix.lower().lstrip(".")
+    if fmt not in ("gif", "mp4"):
+        raise ValueError(f"animation format must be .gif or .mp4, got {path.name!r}")
+    if int(every) < 1:
+        raise ValueError(f"every must be a positive integer, got {every!r}")
+    frames = list(range(0, result.time.size, int(every)))
+    if frames[-1] != result.time.size - 1:
+        frames.append(result.time.size - 1)
+    phi_at(result, -1)  # refuse runs without densities before drawing anything
+
+    fig, ax = plt.subplots(figsize=(5.5, 5))
+    extent = (grid.lower[0], grid.upper[0], grid.lower[1], grid.upper[1])
+    vmax = max(1e-12, float(result.phi_snapshots[0].max()))
+    image = ax.imshow(
+        phi_at(result, 0).T, origin="lower", extent=extent, cmap="viridis", vmin=0, vmax=vmax
+    )
+    fig.colorbar(image, ax=ax, label="uncertainty φ", shrink=0.85)
+    bounds = ax.add_collection(LineCollection([], colors="white", linewidths=0.7))
+    colors = agent_colors(result.n_agents)
+    halo = [patheffects.withStroke(linewidth=2.8, foreground="white")]
+    trails = [ax.plot([], [], color=c, lw=1.4, path_effects=halo)[0] for c in colors]
+    dots = ax.scatter(
+        result.positions[0, :, 0],
+        result.positions[0, :, 1],
+        c=colors,
+        edgecolors="black",
+        s=60,
+        zorder=5,
+    )
+    _domain(ax, grid)
+
+    def draw(n: int) -> None:
+        i = frames[n]
+        pos = result.positions[i]
+        image.set_data(phi_at(result, i).T)
+        bounds.set_segments(boundary_segments(grid, partition(grid, pos, result.sensors).labels))
+        for a, line in enumerate(trails):
+            line.set_data(result.positions[: i + 1, a, 0], result.positions[: i + 1, a, 1])
+        dots.set_offsets(pos[:, :2])
+        ax.set_title(
+            f"{result.strategy.upper()}  t = {result.time[i]:g}  searches "
+            f"{result.search_count[i]}  mean φ {result.mean_uncertainty[i]:.3f}"
+        )
+
+    if fmt == "gif":
+        writer = animation.PillowWriter(fps=fps)
+    else:
+        import imageio_ffmpeg
+
+        plt.rcParams["animation.ffmpeg_path"] = imageio_ffmpeg.get_ffmpeg_exe()
+        writer = animation.FFMpegWriter(
+            fps=fps, codec="libx264", extra_args=["-pix_fmt", "yuv420p"]
+        )
+
+    def write(tmp: Path) -> None:
+        with writer.saving(fig, str(tmp), dpi):
+            for n in range(len(frames)):
+                draw(n)
+                writer.grab_frame()
+                if progress is not None:
+                    progress(n + 1, len(frames))
+
+    try:
+        return atomic_write(path, write)
+    finally:
+        plt.close(fig)

@@ -151,6 +151,26 @@ class SearchResult:
             "n_inactive": self.n_inactive,
         }
 
+    # ------------------------------------------------------------------ figures
+
+    def plot_trajectories(self, **kwargs: Any) -> dict[str, Any]:
+        """:func:`gvsearch.plot.plot_trajectories` of this result."""
+        from .plot import plot_trajectories
+
+        return plot_trajectories(self, **kwargs)
+
+    def plot_uncertainty(self, **kwargs: Any) -> list[Any]:
+        """:func:`gvsearch.plot.plot_uncertainty` of this result."""
+        from .plot import plot_uncertainty
+
+        return plot_uncertainty(self, **kwargs)
+
+    def plot_phi(self, **kwargs: Any) -> dict[str, Any]:
+        """:func:`gvsearch.plot.plot_phi` of this result."""
+        from .plot import plot_phi
+
+        return plot_phi(self, **kwargs)
+
     # ------------------------------------------------------------------ tables
 
     def trajectory_table(self) -> dict[str, NDArray[Any]]:

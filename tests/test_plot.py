@@ -1,0 +1,121 @@
+"""Figures and animation (the paper's Figures betacases, trajfig, densfig)."""
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt
+import numpy as np
+import pytest
+from PIL import Image
+
+import gvsearch as gv
+from gvsearch import plot
+
+TEAM = [gv.GaussianSensor(0.8, a) for a in (0.6, 0.08, 0.05, 0.2)]
+START = [[1.0, 1.0], [1.5, 1.0], [1.0, 1.5], [1.5, 1.5]]
+
+
+@pytest.fixture(scope="module")
+def runs():
+    grid = gv.Grid.square(10.0, 50)
+    return {
+        s: gv.simulate(
+            grid, TEAM, START, grid.uniform(), strategy=s, tolerance=0.1, target=0.2, max_time=150
+        )
+        for s in ("hsds", "hcds")
+    }
+
+
+@pytest.fixture(autouse=True)
+def _close():
+    yield
+    plt.close("all")
+
+
+def test_sensor_curves():
+    lines = plot.plot_sensors(TEAM)
+    assert len(lines) == 4
+    np.testing.assert_allclose(lines[1].get_ydata()[0], 0.8)
+
+
+def test_partition_plot_draws_cells_nodes_and_standard_voronoi():
+    grid = gv.Grid.square(10.0, 60)
+    art = plot.plot_partition(grid, [[3, 8], [3.5, 5.5], [1.5, 2.5], [6.5, 3]], TEAM)
+    assert art["nodes"].get_offsets().shape == (4, 2)
+    assert len(art["labels"]) == 4 and "α=0.6" in art["labels"][0].get_text()
+    assert len(art["boundaries"].get_segments()) > 0
+    assert art["standard"].get_linestyle()[0][1] is not None  # dotted
+
+
+def test_trajectories_mark_starts_and_searches(runs):
+    res = runs["hsds"]
+    art = plot.plot_trajectories(res)
+    assert len(art["paths"]) == res.n_agents
+    assert all(len(m.get_xdata()) == res.n_searches for m in art["searches"])
+    assert art["starts"][0].get_marker() == "+"
+
+
+def test_uncertainty_against_time_and_searches(runs):
+    pair = [runs["hsds"], runs["hcds"]]
+    lines = plot.plot_uncertainty(pair, against="time")
+    assert len(lines) == 4 and len(lines[0].get_xdata()) == runs["hsds"].time.size
+    lines = plot.plot_uncertainty(pair, against="searches")
+    assert len(lines[2].get_xdata()) == runs["hcds"].n_searches + 1
+    with pytest.raises(ValueError, match="against must be"):
+        plot.plot_uncertainty(pair, against="space")
+
+
+def test_phi_heat_map(runs):
+    art = plot.plot_phi(runs["hcds"], snapshot=2)
+    assert art["image"].get_array().shape == (50, 50)
+    assert art["agents"].get_offsets().shape == (4, 2)
+    with pytest.raises(ValueError, match="out of range"):
+        plot.plot_phi(runs["hcds"], snapshot=10_000)
+
+
+def test_three_d_results_project_or_refuse():
+    grid = gv.Grid([0, 0, 0], [4, 4, 4], (10, 10, 10))
+    res = gv.simulate(grid, TEAM[:2], [[1, 1, 1], [2, 2, 2]], grid.uniform(), target=0.5)
+    art = plot.plot_trajectories(res)
+    assert len(art["paths"]) == 2
+    with pytest.raises(ValueError, match="needs a 2-D grid"):
+        plot.plot_phi(res)
+    with pytest.raises(ValueError, match="needs a 2-D grid"):
+        plot.plot_partition(grid, [[1, 1, 1]], TEAM[:1])
+
+
+def test_result_methods_take_ax(runs):
+    _fig, ax = plt.subplots()
+    art = runs["hcds"].plot_trajectories(ax=ax)
+    assert art["paths"][0].axes is ax
+    assert runs["hcds"].plot_uncertainty(ax=ax)[0].axes is ax
+
+
+@pytest.mark.parametrize("every", [1, 3])
+def test_gif_has_one_frame_per_saved_instant(runs, tmp_path, every):
+    res = runs["hsds"]
+    calls = []
+    path = plot.animate(
+        res, tmp_path / "a.gif", every=every, progress=lambda d, t: calls.append((d, t))
+    )
+    frames = Image.open(path).n_frames
+    expected = len(range(0, res.time.size, every)) + (0 if (res.time.size - 1) % every == 0 else 1)
+    assert frames == expected == calls[-1][1]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.gif"]
+
+
+def test_animation_refuses_bad_requests(runs, tmp_path):
+    with pytest.raises(ValueError, match=r"\.gif or \.mp4"):
+        plot.animate(runs["hcds"], tmp_path / "a.avi")
+    grid = gv.Grid.square(10.0, 20)
+    bare = gv.simulate(grid, TEAM, START, grid.uniform(), save_phi="none", target=0.5)
+    with pytest.raises(ValueError, match="kept no densities"):
+        plot.animate(bare, tmp_path / "b.gif")
+    assert not list(tmp_path.iterdir())
+
+
+def test_mp4_through_bundled_ffmpeg(runs, tmp_path):
+    path = plot.animate(runs["hcds"], tmp_path / "a.mp4")
+    head = path.read_bytes()[:12]
+    assert head[4:8] == b"ftyp"  # an ISO media (MP4) container
