@@ -1,7 +1,9 @@
 """The compiled (numba) generalized-Voronoi pass.
 
 One fused, tiled sweep over the grid computes, for every cell, the winning agent and
-its node function value, and for every agent the sums its generalized centroid needs.
+its node function value, and for every agent the sums its generalized centroid needs,
+with per-chunk partial sums (no race, no (n_cells x n_agents) array: memory beyond the
+outputs is O(n_agents x chunks)).
 The numpy reference in ``partition.py`` computes the same quantities one agent at a
 time; the test suite holds the two to identical labels.
 
@@ -46,12 +48,155 @@ def _weight_factor(kind, b, value):
     return 1.0
 
 
+@numba.njit(cache=True, inline="always")
+def _candidates(src, n_src, box, pos, kind, pa, pb, r2max, log_space, out_idx, out_ub):
+    """Agents of ``src[:n_src]`` that can win some cell of ``box``, with upper bounds.
+
+    ``box`` holds the cell-centre extent (x0, x1, y0, y1, z0, z1). An agent is kept when
+    its node function at the box's nearest point reaches the best value some agent is
+    guaranteed at the box's farthest point. Returns the count; ``out_idx`` and
+    ``out_ub`` (which may alias nothing in ``src``) receive the survivors in index order.
+    """
+    best_lb = _NEG_INF
+    for m in range(n_src):
+        j = src[m]
+        px = pos[j, 0]
+        py = pos[j, 1]
+        pz = pos[j, 2]
+        dx = max(box[0] - px, 0.0, px - box[1])
+        dy = max(box[2] - py, 0.0, py - box[3])
+        dz = max(box[4] - pz, 0.0, pz - box[5])
+        dmin2 = dx * dx + dy * dy + dz * dz
+        if dmin2 > r2max[j]:
+            out_ub[m] = _NEG_INF
+            continue
+        out_ub[m] = _score(kind[j], pa[j], pb[j], dmin2, log_space)
+        ex = max(abs(px - box[0]), abs(box[1] - px))
+        ey = max(abs(py - box[2]), abs(box[3] - py))
+        ez = max(abs(pz - box[4]), abs(box[5] - pz))
+        dmax2 = ex * ex + ey * ey + ez * ez
+        if dmax2 <= r2max[j]:
+            lb = _score(kind[j], pa[j], pb[j], dmax2, log_space)
+            if lb > best_lb:
+                best_lb = lb
+    n = 0
+    for m in range(n_src):
+        u = out_ub[m]
+        if u != _NEG_INF and u >= best_lb:
+            out_idx[n] = src[m]
+            out_ub[n] = u
+            n += 1
+    return n
+
+
+@numba.njit(cache=True, inline="always")
+def _sort_desc(idx, key, n):
+    # Insertion sort by decreasing key, ties by increasing index; candidate lists are short.
+    for m in range(1, n):
+        k = key[m]
+        j = idx[m]
+        q = m - 1
+        while q >= 0 and (key[q] < k or (key[q] == k and idx[q] > j)):
+            key[q + 1] = key[q]
+            idx[q + 1] = idx[q]
+            q -= 1
+        key[q + 1] = k
+        idx[q + 1] = j
+
+
+@numba.njit(cache=True, inline="always")
+def _extent(lo, h, i0, i1):
+    # Cell-centre extent of cells i0 .. i1-1, computed exactly as the cell loop does.
+    return lo + (i0 + 0.5) * h, lo + (i1 - 1 + 0.5) * h
+
+
+@numba.njit(cache=True, inline="always")
+def _cell(
+    ix,
+    iy,
+    iz,
+    qx,
+    qy,
+    qz,
+    planar,
+    nt,
+    tidx,
+    tub,
+    cx,
+    cy,
+    cz,
+    ck,
+    ca,
+    cb,
+    cr,
+    log_space,
+    phi,
+    want_moments,
+    do_search,
+    labels,
+    value,
+    phi_out,
+    acc0,
+    acc1,
+):
+    """Label one cell from its tile's sorted candidates; returns its ``phi * f_best``."""
+    best = _NEG_INF
+    win = -1
+    slot = -1
+    wx = 0.0
+    wy = 0.0
+    wz = 0.0
+    for m in range(nt):
+        if tub[m] < best:
+            break  # sorted by bound: no later candidate can win
+        dx = qx - cx[m]
+        dy = qy - cy[m]
+        r2 = dx * dx + dy * dy
+        dz = 0.0
+        if not planar:
+            dz = qz - cz[m]
+            r2 += dz * dz
+        if r2 <= cr[m]:
+            sc = _score(ck[m], ca[m], cb[m], r2, log_space)
+            j = tidx[m]
+            if sc > best or (sc == best and j < win):
+                best = sc
+                win = j
+                slot = m
+                wx = dx
+                wy = dy
+                wz = dz
+    labels[ix, iy, iz] = win
+    if win < 0:
+        value[ix, iy, iz] = 0.0
+        if do_search:
+            phi_out[ix, iy, iz] = phi[ix, iy, iz]
+        return 0.0
+    f = math.exp(best) if log_space else best
+    value[ix, iy, iz] = f
+    if not (want_moments or do_search):
+        return 0.0
+    rho = phi[ix, iy, iz]
+    removed = rho * f
+    if do_search:
+        rho = rho - removed
+        phi_out[ix, iy, iz] = rho
+    if want_moments:
+        w = rho * _weight_factor(ck[slot], cb[slot], f)
+        acc0[slot] += w
+        acc1[slot, 0] += w * wx
+        acc1[slot, 1] += w * wy
+        acc1[slot, 2] += w * wz
+    return removed
+
+
 @numba.njit(cache=True, parallel=True)
 def fused_pass(
     lo,
     h,
     shape,
     tile,
+    block,
     pos,
     kind,
     pa,
@@ -68,12 +213,17 @@ def fused_pass(
 ):
     """Label every cell and accumulate per-agent centroid sums.
 
+    Two levels of pruning: each block of ``block`` tiles keeps the agents that can win
+    somewhere in it; each tile keeps those of its block's agents that can win somewhere
+    in the tile, sorted by their upper bound, so that a cell stops scanning as soon as
+    the next bound falls below its best value.
+
     Parameters
     ----------
     lo, h : float64 arrays of shape (3,)
         Grid lower corner and cell spacing (z padded for 2-D grids).
-    shape, tile : int64 arrays of shape (3,)
-        Cells and cells per tile along each axis.
+    shape, tile, block : int64 arrays of shape (3,)
+        Cells per axis, cells per tile, tiles per block.
     pos : float64 array of shape (n_agents, 3)
     kind, pa, pb, r2max : arrays of shape (n_agents,)
         Sensor family code, its two parameters and squared range (inf if unlimited).
@@ -86,7 +236,7 @@ def fused_pass(
         accumulate the sums with the updated density).
     labels, value, phi_out : output arrays of shape ``shape``
     n_chunks : int
-        Independent partial sums; a few per thread balances uneven tiles.
+        Independent partial sums; a few per thread balances uneven blocks.
 
     Returns
     -------
@@ -99,104 +249,147 @@ def fused_pass(
     """
     n_agents = pos.shape[0]
     nx, ny, nz = shape[0], shape[1], shape[2]
-    tx, ty, tz = tile[0], tile[1], tile[2]
-    ntx = (nx + tx - 1) // tx
-    nty = (ny + ty - 1) // ty
-    ntz = (nz + tz - 1) // tz
-    n_tiles = ntx * nty * ntz
-    n_chunks = max(1, min(n_tiles, n_chunks))
+    # A padded 2-D grid: every z offset is exactly 0, so skip it.
+    planar = nz == 1 and lo[2] + 0.5 * h[2] == 0.0 and np.all(pos[:, 2] == 0.0)
+    bx, by, bz = tile[0] * block[0], tile[1] * block[1], tile[2] * block[2]
+    nbx = (nx + bx - 1) // bx
+    nby = (ny + by - 1) // by
+    nbz = (nz + bz - 1) // bz
+    n_blocks = nbx * nby * nbz
+    n_chunks = max(1, min(n_blocks, n_chunks))
+    everyone = np.arange(n_agents)
     part_s0 = np.zeros((n_chunks, n_agents))
     part_s1 = np.zeros((n_chunks, n_agents, 3))
     part_h = np.zeros(n_chunks)
     for c in numba.prange(n_chunks):
-        cand = np.empty(n_agents, dtype=np.int64)
-        ub = np.empty(n_agents)
+        bidx = np.empty(n_agents, dtype=np.int64)
+        bub = np.empty(n_agents)
+        tidx = np.empty(n_agents, dtype=np.int64)
+        tub = np.empty(n_agents)
+        cx = np.empty(n_agents)
+        cy = np.empty(n_agents)
+        cz = np.empty(n_agents)
+        ck = np.empty(n_agents, dtype=np.int64)
+        ca = np.empty(n_agents)
+        cb = np.empty(n_agents)
+        cr = np.empty(n_agents)
+        box = np.empty(6)
+        acc0 = np.empty(n_agents)
+        acc1 = np.empty((n_agents, 3))
         s0 = part_s0[c]
         s1 = part_s1[c]
         h_acc = 0.0
-        for t in range(c, n_tiles, n_chunks):
-            itz = t % ntz
-            ity = (t // ntz) % nty
-            itx = t // (ntz * nty)
-            x0 = itx * tx
-            y0 = ity * ty
-            z0 = itz * tz
-            x1 = min(x0 + tx, nx)
-            y1 = min(y0 + ty, ny)
-            z1 = min(z0 + tz, nz)
-            # Cell-centre extent of the tile, computed as the cell loop computes centres.
-            ax0 = lo[0] + (x0 + 0.5) * h[0]
-            ax1 = lo[0] + (x1 - 1 + 0.5) * h[0]
-            ay0 = lo[1] + (y0 + 0.5) * h[1]
-            ay1 = lo[1] + (y1 - 1 + 0.5) * h[1]
-            az0 = lo[2] + (z0 + 0.5) * h[2]
-            az1 = lo[2] + (z1 - 1 + 0.5) * h[2]
-            best_lb = _NEG_INF
-            for j in range(n_agents):
-                px = pos[j, 0]
-                py = pos[j, 1]
-                pz = pos[j, 2]
-                dx = max(ax0 - px, 0.0, px - ax1)
-                dy = max(ay0 - py, 0.0, py - ay1)
-                dz = max(az0 - pz, 0.0, pz - az1)
-                dmin2 = dx * dx + dy * dy + dz * dz
-                if dmin2 > r2max[j]:
-                    ub[j] = _NEG_INF
-                    continue
-                ub[j] = _score(kind[j], pa[j], pb[j], dmin2, log_space)
-                ex = max(abs(px - ax0), abs(ax1 - px))
-                ey = max(abs(py - ay0), abs(ay1 - py))
-                ez = max(abs(pz - az0), abs(az1 - pz))
-                dmax2 = ex * ex + ey * ey + ez * ez
-                if dmax2 <= r2max[j]:
-                    lb = _score(kind[j], pa[j], pb[j], dmax2, log_space)
-                    if lb > best_lb:
-                        best_lb = lb
-            n_cand = 0
-            for j in range(n_agents):
-                if ub[j] != _NEG_INF and ub[j] >= best_lb:
-                    cand[n_cand] = j
-                    n_cand += 1
-            for ix in range(x0, x1):
-                qx = lo[0] + (ix + 0.5) * h[0]
-                for iy in range(y0, y1):
-                    qy = lo[1] + (iy + 0.5) * h[1]
-                    for iz in range(z0, z1):
-                        qz = lo[2] + (iz + 0.5) * h[2]
-                        best = _NEG_INF
-                        win = -1
-                        for m in range(n_cand):
-                            j = cand[m]
-                            dx = qx - pos[j, 0]
-                            dy = qy - pos[j, 1]
-                            dz = qz - pos[j, 2]
-                            r2 = dx * dx + dy * dy + dz * dz
-                            if r2 <= r2max[j]:
-                                sc = _score(kind[j], pa[j], pb[j], r2, log_space)
-                                if sc > best:
-                                    best = sc
-                                    win = j
-                        labels[ix, iy, iz] = win
-                        if win < 0:
-                            value[ix, iy, iz] = 0.0
-                            if do_search:
-                                phi_out[ix, iy, iz] = phi[ix, iy, iz]
-                            continue
-                        f = math.exp(best) if log_space else best
-                        value[ix, iy, iz] = f
-                        if not (want_moments or do_search):
-                            continue
-                        rho = phi[ix, iy, iz]
-                        h_acc += rho * f
-                        if do_search:
-                            rho = rho * (1.0 - f)
-                            phi_out[ix, iy, iz] = rho
+        for b in range(c, n_blocks, n_chunks):
+            bx0 = (b // (nbz * nby)) * bx
+            by0 = ((b // nbz) % nby) * by
+            bz0 = (b % nbz) * bz
+            bx1 = min(bx0 + bx, nx)
+            by1 = min(by0 + by, ny)
+            bz1 = min(bz0 + bz, nz)
+            box[0], box[1] = _extent(lo[0], h[0], bx0, bx1)
+            box[2], box[3] = _extent(lo[1], h[1], by0, by1)
+            box[4], box[5] = _extent(lo[2], h[2], bz0, bz1)
+            nb = _candidates(
+                everyone, n_agents, box, pos, kind, pa, pb, r2max, log_space, bidx, bub
+            )
+            for x0 in range(bx0, bx1, tile[0]):
+                x1 = min(x0 + tile[0], bx1)
+                for y0 in range(by0, by1, tile[1]):
+                    y1 = min(y0 + tile[1], by1)
+                    for z0 in range(bz0, bz1, tile[2]):
+                        z1 = min(z0 + tile[2], bz1)
+                        box[0], box[1] = _extent(lo[0], h[0], x0, x1)
+                        box[2], box[3] = _extent(lo[1], h[1], y0, y1)
+                        box[4], box[5] = _extent(lo[2], h[2], z0, z1)
+                        nt = _candidates(
+                            bidx, nb, box, pos, kind, pa, pb, r2max, log_space, tidx, tub
+                        )
+                        _sort_desc(tidx, tub, nt)
+                        for m in range(nt):
+                            j = tidx[m]
+                            cx[m] = pos[j, 0]
+                            cy[m] = pos[j, 1]
+                            cz[m] = pos[j, 2]
+                            ck[m] = kind[j]
+                            ca[m] = pa[j]
+                            cb[m] = pb[j]
+                            cr[m] = r2max[j]
+                        for m in range(nt):
+                            acc0[m] = 0.0
+                            acc1[m, 0] = 0.0
+                            acc1[m, 1] = 0.0
+                            acc1[m, 2] = 0.0
+                        for ix in range(x0, x1):
+                            qx = lo[0] + (ix + 0.5) * h[0]
+                            for iy in range(y0, y1):
+                                qy = lo[1] + (iy + 0.5) * h[1]
+                                if planar:
+                                    h_acc += _cell(
+                                        ix,
+                                        iy,
+                                        0,
+                                        qx,
+                                        qy,
+                                        0.0,
+                                        True,
+                                        nt,
+                                        tidx,
+                                        tub,
+                                        cx,
+                                        cy,
+                                        cz,
+                                        ck,
+                                        ca,
+                                        cb,
+                                        cr,
+                                        log_space,
+                                        phi,
+                                        want_moments,
+                                        do_search,
+                                        labels,
+                                        value,
+                                        phi_out,
+                                        acc0,
+                                        acc1,
+                                    )
+                                    continue
+                                for iz in range(z0, z1):
+                                    qz = lo[2] + (iz + 0.5) * h[2]
+                                    h_acc += _cell(
+                                        ix,
+                                        iy,
+                                        iz,
+                                        qx,
+                                        qy,
+                                        qz,
+                                        False,
+                                        nt,
+                                        tidx,
+                                        tub,
+                                        cx,
+                                        cy,
+                                        cz,
+                                        ck,
+                                        ca,
+                                        cb,
+                                        cr,
+                                        log_space,
+                                        phi,
+                                        want_moments,
+                                        do_search,
+                                        labels,
+                                        value,
+                                        phi_out,
+                                        acc0,
+                                        acc1,
+                                    )
                         if want_moments:
-                            w = rho * _weight_factor(kind[win], pb[win], f)
-                            s0[win] += w
-                            s1[win, 0] += w * (qx - pos[win, 0])
-                            s1[win, 1] += w * (qy - pos[win, 1])
-                            s1[win, 2] += w * (qz - pos[win, 2])
+                            for m in range(nt):
+                                j = tidx[m]
+                                s0[j] += acc0[m]
+                                s1[j, 0] += acc1[m, 0]
+                                s1[j, 1] += acc1[m, 1]
+                                s1[j, 2] += acc1[m, 2]
         part_h[c] = h_acc
     s0_tot = np.zeros(n_agents)
     s1_tot = np.zeros((n_agents, 3))

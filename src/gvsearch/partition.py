@@ -223,13 +223,56 @@ def check_can_search(team: Sequence[Sensor]) -> None:
         )
 
 
-def _log_space(team: Sequence[Sensor]) -> bool:
-    return all(s.log_node(np.zeros(1)) is not None for s in team)
+class Team:
+    """A team's sensors with what the passes need precomputed once.
+
+    ``simulate`` builds one and reuses it every time step; the public functions build
+    one per call.
+    """
+
+    def __init__(self, sensors: Sequence[Sensor]) -> None:
+        self.sensors = tuple(sensors)
+        # Compare log f when every sensor has one: exact where f underflows.
+        self.log_space = all(s.log_node(np.zeros(1)) is not None for s in self.sensors)
+        params = [s._kernel_params() for s in self.sensors]
+        self.compiled = None
+        if all(p is not None for p in params):
+            self.compiled = (
+                np.array([p[0] for p in params], dtype=np.int64),
+                np.array([p[1] for p in params], dtype=np.float64),
+                np.array([p[2] for p in params], dtype=np.float64),
+                np.array([np.inf if s.radius is None else s.radius**2 for s in self.sensors]),
+            )
+
+    def __len__(self) -> int:
+        return len(self.sensors)
+
+    def __getitem__(self, i: int) -> Sensor:
+        return self.sensors[i]
 
 
-def _numpy_pass(grid, pos, team, phi, want_moments, do_search):
+class Workspace:
+    """Output buffers reused across passes on one grid (saves allocation and page faults).
+
+    A pass run with a workspace returns arrays that the next pass overwrites; the
+    density of a search alternates between two buffers so that input and output differ.
+    """
+
+    def __init__(self, grid: Grid) -> None:
+        self.labels = np.empty(grid.shape, dtype=np.int32)
+        self.value = np.empty(grid.shape)
+        self._phi: list[NDArray[np.float64]] = []
+        self._shape = grid.shape
+
+    def phi_out(self, phi_in: NDArray[np.float64]) -> NDArray[np.float64]:
+        if not self._phi:
+            self._phi = [np.empty(self._shape), np.empty(self._shape)]
+        return self._phi[1] if phi_in is self._phi[0] else self._phi[0]
+
+
+def _numpy_pass(grid, pos, team, phi, want_moments, do_search, ws=None):
     """Reference pass: loops over agents, vectorized over chunks of cells."""
-    log_space = _log_space(team)
+    log_space = team.log_space
     n, d = pos.shape
     axes = grid.axes
     labels = np.empty(grid.n_cells, dtype=np.int32)
@@ -261,9 +304,10 @@ def _numpy_pass(grid, pos, team, phi, want_moments, do_search):
             if phi is None:
                 continue
             rho = phi_flat[idx[sel]]
-            h_sum += float(np.sum(rho * f))
+            removed = rho * f
+            h_sum += float(np.sum(removed))
             if do_search:
-                rho = rho * (1.0 - f)
+                rho = rho - removed
                 phi_out[idx[sel]] = rho
             if want_moments:
                 w = -rho * team[i].dnode_dr2(r2)
@@ -282,40 +326,40 @@ def _squared_distance(q: NDArray[np.float64], p: NDArray[np.float64]) -> NDArray
     return r2
 
 
-def _numba_pass(grid, pos, team, phi, want_moments, do_search):
+def _numba_pass(grid, pos, team, phi, want_moments, do_search, ws=None):
     import numba
 
     from ._kernels import fused_pass
 
-    params = [s._kernel_params() for s in team]
     n, d = pos.shape
     pad = 3 - d
     shape3 = np.array(grid.shape + (1,) * pad, dtype=np.int64)
     tile = np.array((16, 16, 1) if d == 2 else (8, 8, 8), dtype=np.int64)
+    block = np.array((8, 8, 1) if d == 2 else (4, 4, 4), dtype=np.int64)
     # The padded axis has one cell whose centre -0.5 + 0.5 * 1 is exactly 0.
     lo = np.concatenate([grid.lower, np.full(pad, -0.5)])
     h = np.concatenate([grid.spacing, np.ones(pad)])
     pos3 = np.ascontiguousarray(np.concatenate([pos, np.zeros((n, pad))], axis=1))
-    kind = np.array([p[0] for p in params], dtype=np.int64)
-    pa = np.array([p[1] for p in params], dtype=np.float64)
-    pb = np.array([p[2] for p in params], dtype=np.float64)
-    r2max = np.array([np.inf if s.radius is None else s.radius**2 for s in team])
-    labels = np.empty(tuple(shape3), dtype=np.int32)
-    value = np.empty(tuple(shape3))
+    kind, pa, pb, r2max = team.compiled
+    if ws is None:
+        ws = Workspace(grid)
+    labels = ws.labels.reshape(tuple(shape3))
+    value = ws.value.reshape(tuple(shape3))
     has_phi = phi is not None
     phi3 = phi.reshape(tuple(shape3)) if has_phi else np.zeros((1, 1, 1))
-    phi_out = np.empty(tuple(shape3)) if do_search else np.zeros((1, 1, 1))
+    phi_out = ws.phi_out(phi).reshape(tuple(shape3)) if do_search else np.zeros((1, 1, 1))
     s0, s1, h_sum = fused_pass(
         lo,
         h,
         shape3,
         tile,
+        block,
         pos3,
         kind,
         pa,
         pb,
         r2max,
-        _log_space(team),
+        team.log_space,
         phi3,
         want_moments and has_phi,
         do_search and has_phi,
@@ -335,10 +379,10 @@ def _numba_pass(grid, pos, team, phi, want_moments, do_search):
     )
 
 
-def _resolve_backend(backend: str, team: Sequence[Sensor]) -> str:
+def _resolve_backend(backend: str, team: Team) -> str:
     if backend not in ("numba", "numpy"):
         raise ValueError(f"backend must be 'numba' or 'numpy', got {backend!r}")
-    if backend == "numba" and any(s._kernel_params() is None for s in team):
+    if backend == "numba" and team.compiled is None:
         # The compiled kernel knows only the built-in sensor families.
         return "numpy"
     return backend
@@ -381,21 +425,22 @@ def voronoi_pass(
         if rho is None:
             raise ValueError("search=True needs the density phi")
         check_can_search(team)
-    return evaluate(grid, pos, team, rho, search=search, backend=backend)
+    return evaluate(grid, pos, Team(team), rho, search=search, backend=backend)
 
 
 def evaluate(
     grid: Grid,
     pos: NDArray[np.float64],
-    team: Sequence[Sensor],
+    team: Team,
     rho: NDArray[np.float64] | None,
     *,
     search: bool,
     backend: str,
+    workspace: Workspace | None = None,
 ) -> PassResult:
     """:func:`voronoi_pass` on inputs already validated (the simulation loop's entry)."""
     impl = _numba_pass if _resolve_backend(backend, team) == "numba" else _numpy_pass
-    labels, value, phi_used, s0, s1, h_sum = impl(grid, pos, team, rho, True, search)
+    labels, value, phi_used, s0, s1, h_sum = impl(grid, pos, team, rho, True, search, workspace)
     dv = grid.cell_volume
     safe = np.where(s0 > 0, s0, 1.0)
     cent = np.where((s0 > 0)[:, None], pos + s1 / safe[:, None], pos)

@@ -23,7 +23,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .control import ControlLaw, Proportional
 from .grid import Grid
-from .partition import PassResult, check_can_search, check_positions, evaluate
+from .partition import PassResult, Team, Workspace, check_can_search, check_positions, evaluate
 from .result import SearchResult
 from .sensors import Sensor, check_sensors
 
@@ -163,7 +163,8 @@ class _Run:
 
     def __init__(self, grid, team, pos, phi, strategy, control, settings, backend):
         self.grid = grid
-        self.team = team
+        self.team = Team(team)
+        self.workspace = Workspace(grid)
         self.strategy = strategy
         self.control = control
         self.settings = settings
@@ -276,7 +277,7 @@ class _Run:
             self.snap_time, self.snaps = self.snap_time[:1], self.snaps[:1]
         return SearchResult(
             grid=self.grid,
-            sensors=tuple(self.team),
+            sensors=self.team.sensors,
             strategy=self.strategy,
             time=np.asarray(rec["time"], dtype=np.float64),
             positions=np.stack(rec["positions"]),
