@@ -90,38 +90,17 @@ def _candidates(src, n_src, box, pos, kind, pa, pb, r2max, log_space, out_idx, o
 
 
 @numba.njit(cache=True, inline="always")
-def _sort_desc(idx, key, n):
-    # Insertion sort by decreasing key, ties by increasing index; candidate lists are short.
-    for m in range(1, n):
-        k = key[m]
-        j = idx[m]
-        q = m - 1
-        while q >= 0 and (key[q] < k or (key[q] == k and idx[q] > j)):
-            key[q + 1] = key[q]
-            idx[q + 1] = idx[q]
-            q -= 1
-        key[q + 1] = k
-        idx[q + 1] = j
-
-
-@numba.njit(cache=True, inline="always")
-def _extent(lo, h, i0, i1):
-    # Cell-centre extent of cells i0 .. i1-1, computed exactly as the cell loop does.
-    return lo + (i0 + 0.5) * h, lo + (i1 - 1 + 0.5) * h
-
-
-@numba.njit(cache=True, inline="always")
-def _cell(
+def _row(
     ix,
     iy,
-    iz,
+    z0,
+    n_row,
     qx,
     qy,
-    qz,
+    qrow,
     planar,
     nt,
     tidx,
-    tub,
     cx,
     cy,
     cz,
@@ -138,63 +117,76 @@ def _cell(
     phi_out,
     acc0,
     acc1,
+    best,
+    slot,
 ):
-    """Label one cell from its tile's sorted candidates; returns its ``phi * f_best``."""
-    best = _NEG_INF
-    win = -1
-    slot = -1
-    wx = 0.0
-    wy = 0.0
-    wz = 0.0
+    """Label one row of cells (along y for 2-D grids, along z for 3-D) from its tile's
+    candidates; returns the row's sum of ``phi * f_best``. ``qrow`` holds the row's
+    cell-centre coordinates.
+
+    Candidates come in increasing index order and only a strictly better score
+    replaces the best, so ties go to the lowest index. The inner loop runs over the
+    row's cells, which the compiler turns into SIMD code.
+    """
+    for k in range(n_row):
+        best[k] = _NEG_INF
+        slot[k] = -1
     for m in range(nt):
-        if tub[m] < best:
-            break  # sorted by bound: no later candidate can win
-        dx = qx - cx[m]
-        dy = qy - cy[m]
-        r2 = dx * dx + dy * dy
-        dz = 0.0
+        ex = qx - cx[m]
+        base = ex * ex
         if not planar:
-            dz = qz - cz[m]
-            r2 += dz * dz
-        if r2 <= cr[m]:
-            sc = _score(ck[m], ca[m], cb[m], r2, log_space)
-            j = tidx[m]
-            if sc > best or (sc == best and j < win):
-                best = sc
-                win = j
-                slot = m
-                wx = dx
-                wy = dy
-                wz = dz
-    labels[ix, iy, iz] = win
-    if win < 0:
-        value[ix, iy, iz] = 0.0
+            ey = qy - cy[m]
+            base += ey * ey
+        am = ca[m]
+        bm = cb[m]
+        rm = cr[m]
+        km = ck[m]
+        for k in range(n_row):
+            d = qrow[k] - (cy[m] if planar else cz[m])
+            r2 = base + d * d
+            sc = _score(km, am, bm, r2, log_space)
+            if r2 <= rm and sc > best[k]:
+                best[k] = sc
+                slot[k] = m
+    removed = 0.0
+    for k in range(n_row):
+        iyk = iy + k if planar else iy
+        izk = z0 if planar else z0 + k
+        m = slot[k]
+        if m < 0:
+            labels[ix, iyk, izk] = -1
+            value[ix, iyk, izk] = 0.0
+            if do_search:
+                phi_out[ix, iyk, izk] = phi[ix, iyk, izk]
+            continue
+        labels[ix, iyk, izk] = tidx[m]
+        f = math.exp(best[k]) if log_space else best[k]
+        value[ix, iyk, izk] = f
+        if not (want_moments or do_search):
+            continue
+        rho = phi[ix, iyk, izk]
+        rem = rho * f
+        removed += rem
         if do_search:
-            phi_out[ix, iy, iz] = phi[ix, iy, iz]
-        return 0.0
-    f = math.exp(best) if log_space else best
-    value[ix, iy, iz] = f
-    if not (want_moments or do_search):
-        return 0.0
-    rho = phi[ix, iy, iz]
-    removed = rho * f
-    if do_search:
-        rho = rho - removed
-        phi_out[ix, iy, iz] = rho
-    if want_moments:
-        w = rho * _weight_factor(ck[slot], cb[slot], f)
-        acc0[slot] += w
-        acc1[slot, 0] += w * wx
-        acc1[slot, 1] += w * wy
-        acc1[slot, 2] += w * wz
+            rho = rho - rem
+            phi_out[ix, iyk, izk] = rho
+        if want_moments:
+            w = rho * _weight_factor(ck[m], cb[m], f)
+            acc0[m] += w
+            acc1[m, 0] += w * (qx - cx[m])
+            if planar:
+                acc1[m, 1] += w * (qrow[k] - cy[m])
+            else:
+                acc1[m, 1] += w * (qy - cy[m])
+                acc1[m, 2] += w * (qrow[k] - cz[m])
     return removed
 
 
 @numba.njit(cache=True, parallel=True)
 def fused_pass(
-    lo,
-    h,
-    shape,
+    ax,
+    ay,
+    az,
     tile,
     block,
     pos,
@@ -220,10 +212,12 @@ def fused_pass(
 
     Parameters
     ----------
-    lo, h : float64 arrays of shape (3,)
-        Grid lower corner and cell spacing (z padded for 2-D grids).
-    shape, tile, block : int64 arrays of shape (3,)
-        Cells per axis, cells per tile, tiles per block.
+    ax, ay, az : float64 arrays
+        Cell-centre coordinates along each axis (``az = [0.0]`` for 2-D grids); the
+        kernel never recomputes a centre, so bounds and distances use the very same
+        numbers as the numpy reference.
+    tile, block : int64 arrays of shape (3,)
+        Cells per tile and tiles per block along each axis.
     pos : float64 array of shape (n_agents, 3)
     kind, pa, pb, r2max : arrays of shape (n_agents,)
         Sensor family code, its two parameters and squared range (inf if unlimited).
@@ -248,9 +242,9 @@ def fused_pass(
         Sum over assigned cells of ``phi * f_best`` (density before any search).
     """
     n_agents = pos.shape[0]
-    nx, ny, nz = shape[0], shape[1], shape[2]
+    nx, ny, nz = ax.size, ay.size, az.size
     # A padded 2-D grid: every z offset is exactly 0, so skip it.
-    planar = nz == 1 and lo[2] + 0.5 * h[2] == 0.0 and np.all(pos[:, 2] == 0.0)
+    planar = nz == 1 and az[0] == 0.0 and np.all(pos[:, 2] == 0.0)
     bx, by, bz = tile[0] * block[0], tile[1] * block[1], tile[2] * block[2]
     nbx = (nx + bx - 1) // bx
     nby = (ny + by - 1) // by
@@ -274,6 +268,8 @@ def fused_pass(
         cb = np.empty(n_agents)
         cr = np.empty(n_agents)
         box = np.empty(6)
+        rbest = np.empty(max(tile[1], tile[2]))
+        rslot = np.empty(max(tile[1], tile[2]), dtype=np.int64)
         acc0 = np.empty(n_agents)
         acc1 = np.empty((n_agents, 3))
         s0 = part_s0[c]
@@ -286,9 +282,9 @@ def fused_pass(
             bx1 = min(bx0 + bx, nx)
             by1 = min(by0 + by, ny)
             bz1 = min(bz0 + bz, nz)
-            box[0], box[1] = _extent(lo[0], h[0], bx0, bx1)
-            box[2], box[3] = _extent(lo[1], h[1], by0, by1)
-            box[4], box[5] = _extent(lo[2], h[2], bz0, bz1)
+            box[0], box[1] = ax[bx0], ax[bx1 - 1]
+            box[2], box[3] = ay[by0], ay[by1 - 1]
+            box[4], box[5] = az[bz0], az[bz1 - 1]
             nb = _candidates(
                 everyone, n_agents, box, pos, kind, pa, pb, r2max, log_space, bidx, bub
             )
@@ -298,13 +294,12 @@ def fused_pass(
                     y1 = min(y0 + tile[1], by1)
                     for z0 in range(bz0, bz1, tile[2]):
                         z1 = min(z0 + tile[2], bz1)
-                        box[0], box[1] = _extent(lo[0], h[0], x0, x1)
-                        box[2], box[3] = _extent(lo[1], h[1], y0, y1)
-                        box[4], box[5] = _extent(lo[2], h[2], z0, z1)
+                        box[0], box[1] = ax[x0], ax[x1 - 1]
+                        box[2], box[3] = ay[y0], ay[y1 - 1]
+                        box[4], box[5] = az[z0], az[z1 - 1]
                         nt = _candidates(
                             bidx, nb, box, pos, kind, pa, pb, r2max, log_space, tidx, tub
                         )
-                        _sort_desc(tidx, tub, nt)
                         for m in range(nt):
                             j = tidx[m]
                             cx[m] = pos[j, 0]
@@ -320,69 +315,70 @@ def fused_pass(
                             acc1[m, 1] = 0.0
                             acc1[m, 2] = 0.0
                         for ix in range(x0, x1):
-                            qx = lo[0] + (ix + 0.5) * h[0]
+                            qx = ax[ix]
+                            if planar:
+                                h_acc += _row(
+                                    ix,
+                                    y0,
+                                    0,
+                                    y1 - y0,
+                                    qx,
+                                    0.0,
+                                    ay[y0:y1],
+                                    True,
+                                    nt,
+                                    tidx,
+                                    cx,
+                                    cy,
+                                    cz,
+                                    ck,
+                                    ca,
+                                    cb,
+                                    cr,
+                                    log_space,
+                                    phi,
+                                    want_moments,
+                                    do_search,
+                                    labels,
+                                    value,
+                                    phi_out,
+                                    acc0,
+                                    acc1,
+                                    rbest,
+                                    rslot,
+                                )
+                                continue
                             for iy in range(y0, y1):
-                                qy = lo[1] + (iy + 0.5) * h[1]
-                                if planar:
-                                    h_acc += _cell(
-                                        ix,
-                                        iy,
-                                        0,
-                                        qx,
-                                        qy,
-                                        0.0,
-                                        True,
-                                        nt,
-                                        tidx,
-                                        tub,
-                                        cx,
-                                        cy,
-                                        cz,
-                                        ck,
-                                        ca,
-                                        cb,
-                                        cr,
-                                        log_space,
-                                        phi,
-                                        want_moments,
-                                        do_search,
-                                        labels,
-                                        value,
-                                        phi_out,
-                                        acc0,
-                                        acc1,
-                                    )
-                                    continue
-                                for iz in range(z0, z1):
-                                    qz = lo[2] + (iz + 0.5) * h[2]
-                                    h_acc += _cell(
-                                        ix,
-                                        iy,
-                                        iz,
-                                        qx,
-                                        qy,
-                                        qz,
-                                        False,
-                                        nt,
-                                        tidx,
-                                        tub,
-                                        cx,
-                                        cy,
-                                        cz,
-                                        ck,
-                                        ca,
-                                        cb,
-                                        cr,
-                                        log_space,
-                                        phi,
-                                        want_moments,
-                                        do_search,
-                                        labels,
-                                        value,
-                                        phi_out,
-                                        acc0,
-                                        acc1,
-                                    )
+                                h_acc += _row(
+                                    ix,
+                                    iy,
+                                    z0,
+                                    z1 - z0,
+                                    qx,
+                                    ay[iy],
+                                    az[z0:z1],
+                                    False,
+                                    nt,
+                                    tidx,
+                                    cx,
+                                    cy,
+                                    cz,
+                                    ck,
+                                    ca,
+                                    cb,
+                                    cr,
+                                    log_space,
+                                    phi,
+                                    want_moments,
+                                    do_search,
+                                    labels,
+                                    value,
+                                    phi_out,
+                                    acc0,
+                                    acc1,
+                                    rbest,
+                                    rslot,
+                                )
                         if want_moments:
                             for m in range(nt):
                                 j = tidx[m]

@@ -239,6 +239,24 @@ def reproduce(
         raise typer.Exit(1)
 
 
+@app.command()
+def bench(
+    repeat: Annotated[int, typer.Option(help="Timed repetitions per case.", min=1)] = 15,
+    quick: Annotated[bool, typer.Option(help="Smaller problems, for a fast look.")] = False,
+    startup: Annotated[
+        Path | None, typer.Option(help="Also time cold and warm `gvsearch run` on this file.")
+    ] = None,
+) -> None:
+    """Time the partition kernel against the numpy reference and scikit-learn's Lloyd
+    step (install the `bench` extra for it), and print a table of medians and ratios."""
+    from .bench import TABLE_HEADER, machine, run_benchmarks
+
+    for key, value in machine().items():
+        typer.echo(f"{key}: {value}")
+    typer.echo(TABLE_HEADER)
+    run_benchmarks(repeat=repeat, quick=quick, example=startup, report=typer.echo)
+
+
 def main() -> None:
     """Entry point of the ``gvsearch`` script."""
     app(prog_name="gvsearch")

@@ -336,9 +336,6 @@ def _numba_pass(grid, pos, team, phi, want_moments, do_search, ws=None):
     shape3 = np.array(grid.shape + (1,) * pad, dtype=np.int64)
     tile = np.array((16, 16, 1) if d == 2 else (8, 8, 8), dtype=np.int64)
     block = np.array((8, 8, 1) if d == 2 else (4, 4, 4), dtype=np.int64)
-    # The padded axis has one cell whose centre -0.5 + 0.5 * 1 is exactly 0.
-    lo = np.concatenate([grid.lower, np.full(pad, -0.5)])
-    h = np.concatenate([grid.spacing, np.ones(pad)])
     pos3 = np.ascontiguousarray(np.concatenate([pos, np.zeros((n, pad))], axis=1))
     kind, pa, pb, r2max = team.compiled
     if ws is None:
@@ -348,10 +345,9 @@ def _numba_pass(grid, pos, team, phi, want_moments, do_search, ws=None):
     has_phi = phi is not None
     phi3 = phi.reshape(tuple(shape3)) if has_phi else np.zeros((1, 1, 1))
     phi_out = ws.phi_out(phi).reshape(tuple(shape3)) if do_search else np.zeros((1, 1, 1))
+    axes = [*grid.axes, np.zeros(1)][:3]
     s0, s1, h_sum = fused_pass(
-        lo,
-        h,
-        shape3,
+        *axes,
         tile,
         block,
         pos3,

@@ -1,0 +1,5 @@
+"""``python -m gvsearch``: the command line."""
+
+from .cli import main
+
+main()
