@@ -1,6 +1,6 @@
 """Draw docs/performance_tiles.png: how the kernel's two-level pruning sees a partition.
 
-    python benchmarks/tiles_figure.py
+python benchmarks/tiles_figure.py
 """
 
 from pathlib import Path
@@ -40,13 +40,17 @@ def main():
     for i in range(cells // tile):
         for j in range(cells // tile):
             sl = slice(i * tile, (i + 1) * tile), slice(j * tile, (j + 1) * tile)
-            counts[i, j] = candidates(pos, np.log(k), alpha, ax_[sl[0]][0], ax_[sl[0]][-1],
-                                      ay_[sl[1]][0], ay_[sl[1]][-1]).size
+            counts[i, j] = candidates(
+                pos, np.log(k), alpha, ax_[sl[0]][0], ax_[sl[0]][-1], ay_[sl[1]][0], ay_[sl[1]][-1]
+            ).size
     fig, ax = plt.subplots(figsize=(6.5, 5.5))
     im = ax.imshow(counts.T, origin="lower", extent=(0, 10, 0, 10), cmap="magma_r", vmin=0)
     fig.colorbar(im, ax=ax, label="candidate agents per 16 x 16 tile")
-    ax.add_collection(matplotlib.collections.LineCollection(
-        boundary_segments(grid, labels), colors="#0072B2", linewidths=0.8))
+    ax.add_collection(
+        matplotlib.collections.LineCollection(
+            boundary_segments(grid, labels), colors="#0072B2", linewidths=0.8
+        )
+    )
     step = 10 * tile / cells
     for t in np.arange(0, 10 + 1e-9, step):
         lw = 1.2 if round(t / step) % block == 0 else 0.3

@@ -23,6 +23,7 @@ from .result import SearchResult
 from .scenario import Scenario, ScenarioError, load_scenario, run
 from .sensors import CustomSensor, GaussianSensor, QuadraticSensor, Sensor
 from .strategies import Progress, simulate
+from .sweep import SweepError, sweep
 
 __version__ = "0.1.0"
 
@@ -42,6 +43,7 @@ __all__ = [
     "ScenarioError",
     "SearchResult",
     "Sensor",
+    "SweepError",
     "__version__",
     "centroids",
     "check_positions",
@@ -52,5 +54,6 @@ __all__ = [
     "run",
     "search",
     "simulate",
+    "sweep",
     "voronoi_pass",
 ]

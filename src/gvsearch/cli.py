@@ -59,6 +59,7 @@ class ProgressBar:
                 Progress,
                 TextColumn,
                 TimeElapsedColumn,
+                TimeRemainingColumn,
             )
 
             self.bar = Progress(
@@ -67,6 +68,7 @@ class ProgressBar:
                 MofNCompleteColumn(),
                 TextColumn("{task.fields[status]}"),
                 TimeElapsedColumn(),
+                TimeRemainingColumn(),
                 console=err,
             )
             self.bar.start()
@@ -237,6 +239,53 @@ def reproduce(
     typer.echo(f"{held} of {len(claims)} claims hold; see {out / 'claims.md'}")
     if held < len(claims):
         raise typer.Exit(1)
+
+
+@app.command()
+def sweep(
+    spec: Annotated[Path, typer.Argument(help="Sweep TOML file (base scenario + [sweep]).")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Folder for runs.parquet etc.")],
+    workers: Annotated[
+        int | None, typer.Option(help="Local worker processes [one per core].", min=1)
+    ] = None,
+    scheduler: Annotated[
+        str | None, typer.Option(help="Address of a running Dask scheduler to use.")
+    ] = None,
+    resume: Annotated[bool, typer.Option(help="Skip runs already in OUT.")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+) -> None:
+    """Run many scenarios: every combination of the [sweep.grid] values times
+    `replicates`, on a local Dask cluster (or --scheduler), results streamed to
+    OUT/runs.parquet, then OUT/summary.csv and OUT/comparison.png.
+
+    Exits with the number of failed runs (0 when all succeeded).
+    """
+    from .sweep import SweepError
+    from .sweep import sweep as run_sweep
+
+    _agg()
+    bar = ProgressBar(1, quiet=quiet, label="runs")
+
+    def report(p) -> None:
+        bar.total = p.total
+        if bar.bar is not None:
+            bar.bar.update(bar.task, total=p.total)
+        bar.update(p.done, f"failed {p.failed}  skipped {p.skipped}")
+
+    try:
+        table = run_sweep(
+            spec, out, workers=workers, scheduler=scheduler, resume=resume, progress=report
+        )
+    except SweepError as exc:
+        bar.close()
+        _fail(str(exc), code=2)
+    except KeyboardInterrupt:
+        bar.close()
+        _fail(f"interrupted; finished runs are in {out}; rerun with --resume", code=130)
+    bar.close()
+    failed = int((table["status"] != "ok").sum())
+    typer.echo(f"{len(table)} runs, {failed} failed; results in {out}/")
+    raise typer.Exit(min(failed, 125))
 
 
 @app.command()

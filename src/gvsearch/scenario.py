@@ -48,6 +48,7 @@ class _Model(BaseModel):
 
 Unit = Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)]
 Finite = Annotated[float, Field(allow_inf_nan=False)]
+Range = Annotated[list[Finite], Field(min_length=2, max_length=2)]
 
 
 class DomainSpec(_Model):
@@ -156,7 +157,45 @@ class FileDensity(_Model):
         return arr
 
 
-Density = Annotated[UniformDensity | MixtureDensity | FileDensity, Field(discriminator="kind")]
+class RandomMixtureDensity(_Model):
+    """``components`` Gaussian bumps with random means, spreads and heights, drawn from
+    ``seed`` (sweeps give every replicate its own seed), on ``floor``, clipped to [0, 1]."""
+
+    kind: Literal["random_mixture"]
+    components: PositiveInt = 3
+    sigma: Range = [0.5, 2.0]
+    weight: Annotated[list[Unit], Field(min_length=2, max_length=2)] = [0.3, 1.0]
+    floor: Unit = 0.1
+    seed: int = 0
+
+    @field_validator("sigma", "weight")
+    @classmethod
+    def _ordered(cls, v: list[float]) -> list[float]:
+        if v[0] > v[1] or v[0] < 0:
+            raise ValueError(f"a range must be [low, high] with low >= 0, got {v}")
+        return v
+
+    def mixture(self, grid: Grid) -> MixtureDensity:
+        """The concrete mixture this seed draws."""
+        rng = np.random.default_rng(self.seed)
+        comps = [
+            MixtureComponent(
+                mean=(grid.lower + rng.random(grid.ndim) * (grid.upper - grid.lower)).tolist(),
+                sigma=max(float(rng.uniform(*self.sigma)), 1e-6),
+                weight=float(rng.uniform(*self.weight)),
+            )
+            for _ in range(self.components)
+        ]
+        return MixtureDensity(kind="gaussian_mixture", components=comps, floor=self.floor)
+
+    def field(self, grid: Grid, base_dir: Path) -> NDArray[np.float64]:
+        return self.mixture(grid).field(grid, base_dir)
+
+
+Density = Annotated[
+    UniformDensity | MixtureDensity | FileDensity | RandomMixtureDensity,
+    Field(discriminator="kind"),
+]
 
 
 class GaussianSpec(_Model):
@@ -191,9 +230,6 @@ class AgentSpec(_Model):
     sensor: SensorSpec
     max_speed: PositiveFloat | None = None
     speed: PositiveFloat | None = None
-
-
-Range = Annotated[list[Finite], Field(min_length=2, max_length=2)]
 
 
 class AgentGenerator(_Model):
@@ -413,7 +449,16 @@ def _drop_none(value: Any) -> Any:
     return value
 
 
-_TAGS = {"list", "generate", "gaussian", "quadratic", "uniform", "gaussian_mixture", "file"}
+_TAGS = {
+    "list",
+    "generate",
+    "gaussian",
+    "quadratic",
+    "uniform",
+    "gaussian_mixture",
+    "file",
+    "random_mixture",
+}
 
 
 def _key_path(loc: tuple[Any, ...]) -> str:

@@ -1,0 +1,514 @@
+"""Parameter sweeps and Monte Carlo studies, on Dask when it is installed.
+
+A sweep file names a base scenario and the values to cross::
+
+    base = "paper_case1_hsds.toml"     # a path (relative to this file) or a [base] table
+
+    [sweep]
+    replicates = 20
+    seed = 2026
+
+    [sweep.grid]
+    "strategy.name" = ["hsds", "hcds"]
+    "agents.count" = [4, 8, 16]        # any scenario key by its dotted path
+    "agents.*.sensor.radius" = [2.0, 4.0]   # '*' reaches every element of a list
+
+Each replicate's random parts (generated agents' positions, k and alpha; a
+``random_mixture`` density) get seeds from ``numpy.random.SeedSequence(seed).spawn``,
+the same for every parameter combination, so a sweep's numbers do not depend on the
+number of workers or on the order runs finish in.
+
+Results stream to ``DIR/runs.parquet``, a Parquet dataset written in parts as runs
+finish; each part is written atomically. ``resume=True`` skips every run already there.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import hashlib
+import itertools
+import json
+import math
+import os
+import time
+import tomllib
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, PositiveInt, ValidationError
+
+from ._io import atomic_text, atomic_write
+from .scenario import ScenarioError, format_validation_error, from_dict, load_scenario
+
+__all__ = ["METRICS", "SweepError", "SweepRun", "load_sweep", "sweep"]
+
+METRICS = (
+    "time_to_target",
+    "searches_to_target",
+    "final_mean_uncertainty",
+    "mean_path_length",
+    "max_path_length",
+    "n_inactive",
+    "wall_time",
+)
+RUNS = "runs.parquet"
+
+
+class SweepError(ValueError):
+    """A sweep file that cannot run; the message names the key and value."""
+
+
+class _SweepTable(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    replicates: PositiveInt = 1
+    seed: int = 0
+    grid: dict[str, list[Any]] = Field(default_factory=dict)
+
+
+class _SweepFile(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    base: str | dict[str, Any]
+    sweep: _SweepTable = _SweepTable()
+
+
+@dataclass(frozen=True)
+class SweepRun:
+    """One run of a sweep: its parameters, replicate and fully resolved scenario."""
+
+    run_id: str
+    params: dict[str, Any]
+    replicate: int
+    seed: int
+    scenario: dict[str, Any] = field(repr=False)
+    base_dir: str = field(repr=False, default=".")
+
+
+# ---------------------------------------------------------------------- building runs
+
+
+def _set_path(data: dict[str, Any], path: str, value: Any) -> None:
+    """Set ``value`` at a dotted ``path``; ``*`` walks every element of a list."""
+    parts = path.split(".")
+
+    def walk(node: Any, i: int) -> None:
+        key = parts[i]
+        last = i == len(parts) - 1
+        if key == "*":
+            if not isinstance(node, list):
+                raise SweepError(f"sweep.grid.{path!r}: '*' needs a list at that point")
+            for item in node:
+                if last:
+                    raise SweepError(f"sweep.grid.{path!r}: '*' cannot be the last part")
+                walk(item, i + 1)
+            return
+        if isinstance(node, list):
+            try:
+                idx = int(key)
+                node[idx]
+            except (ValueError, IndexError):
+                raise SweepError(
+                    f"sweep.grid.{path!r}: {key!r} is not an index of a {len(node)}-list"
+                ) from None
+            if last:
+                node[idx] = value
+            else:
+                walk(node[idx], i + 1)
+            return
+        if not isinstance(node, dict):
+            raise SweepError(f"sweep.grid.{path!r}: {'.'.join(parts[:i])} is not a table")
+        if last:
+            node[key] = value
+        else:
+            walk(node.setdefault(key, {}), i + 1)
+
+    walk(data, 0)
+
+
+def _replicate_seeds(seed: int, replicates: int) -> list[tuple[int, int]]:
+    children = np.random.SeedSequence(seed).spawn(replicates)
+    return [tuple(int(x) for x in c.generate_state(2)) for c in children]  # type: ignore[misc]
+
+
+def _run_id(resolved: dict[str, Any]) -> str:
+    text = json.dumps(resolved, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def load_sweep(path: str | os.PathLike[str]) -> list[SweepRun]:
+    """Read a sweep file and build (and validate) every run it describes.
+
+    Raises
+    ------
+    SweepError
+        On a malformed sweep file or any combination that is not a valid scenario.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise SweepError(f"sweep file not found: {p}")
+    try:
+        raw = tomllib.loads(p.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise SweepError(f"{p} is not valid TOML: {exc}") from None
+    try:
+        spec = _SweepFile.model_validate(raw)
+    except ValidationError as exc:
+        raise SweepError(format_validation_error(exc)) from None
+    base_dir = p.parent.resolve()
+    if isinstance(spec.base, str):
+        base_path = base_dir / spec.base
+        try:
+            base_sc = load_scenario(base_path)
+        except ScenarioError as exc:
+            raise SweepError(f"base = {spec.base!r}: {exc}") from None
+        base = base_sc.model_dump(mode="json")
+        base_dir = base_path.parent.resolve()
+    else:
+        base = spec.base
+    return build_runs(base, spec.sweep, base_dir)
+
+
+def build_runs(base: dict[str, Any], table: _SweepTable, base_dir: Path) -> list[SweepRun]:
+    """Cross the grid with the replicates; each run's scenario resolved and validated."""
+    for path, values in table.grid.items():
+        if not values:
+            raise SweepError(f"sweep.grid.{path!r}: give at least one value")
+    names = list(table.grid)
+    runs = []
+    seeds = _replicate_seeds(table.seed, table.replicates)
+    for combo in itertools.product(*(table.grid[n] for n in names)):
+        params = dict(zip(names, combo))
+        for r, (agent_seed, density_seed) in enumerate(seeds):
+            data = copy.deepcopy(base)
+            for name, value in params.items():
+                _set_path(data, name, value)
+            if isinstance(data.get("agents"), dict):
+                data["agents"]["seed"] = agent_seed
+            if isinstance(data.get("density"), dict) and data["density"].get("kind") == (
+                "random_mixture"
+            ):
+                data["density"]["seed"] = density_seed
+            label = ", ".join(f"{k} = {v!r}" for k, v in params.items()) or "the base"
+            try:
+                sc = from_dict(data, base_dir=base_dir)
+                resolved = sc.resolved().model_dump(mode="json")
+            except ScenarioError as exc:
+                raise SweepError(f"with {label}: {exc}") from None
+            runs.append(
+                SweepRun(
+                    run_id=_run_id(resolved),
+                    params=params,
+                    replicate=r,
+                    seed=agent_seed,
+                    scenario=resolved,
+                    base_dir=str(base_dir),
+                )
+            )
+    return runs
+
+
+# ---------------------------------------------------------------------- one run
+
+
+def execute(run: SweepRun) -> dict[str, Any]:
+    """Run one sweep run; never raises: a failure becomes a row with its error."""
+    row: dict[str, Any] = {
+        "run_id": run.run_id,
+        "replicate": run.replicate,
+        "seed": run.seed,
+        **{f"param:{k}": v for k, v in run.params.items()},
+    }
+    start = time.perf_counter()
+    try:
+        _single_threaded()
+        from .scenario import run as run_scenario
+
+        sc = from_dict(run.scenario, base_dir=run.base_dir)
+        res = run_scenario(sc, save_phi="none")
+        s = res.summary()
+        path = np.asarray(s["path_length"])
+        row |= {
+            "status": "ok",
+            "error": "",
+            "strategy": s["strategy"],
+            "n_agents": s["n_agents"],
+            "time_steps": s["time_steps"],
+            "n_searches": s["n_searches"],
+            "time_to_target": _nan(s["time_to_target"]),
+            "searches_to_target": _nan(s["searches_to_target"]),
+            "final_mean_uncertainty": s["final_mean_uncertainty"],
+            "mean_path_length": float(path.mean()),
+            "max_path_length": float(path.max()),
+            "n_inactive": s["n_inactive"],
+        }
+    except Exception as exc:
+        row |= {"status": "failed", "error": f"{type(exc).__name__}: {exc}"}
+    row["wall_time"] = time.perf_counter() - start
+    return row
+
+
+def _nan(x: float | None) -> float:
+    return math.nan if x is None else float(x)
+
+
+def _single_threaded() -> None:
+    # Workers are one process per core: numba threads inside them only contend.
+    if os.environ.get("GVSEARCH_SWEEP_WORKER"):
+        import numba
+
+        numba.set_num_threads(1)
+
+
+# ---------------------------------------------------------------------- storage
+
+
+class _Parts:
+    """Rows buffered and flushed to ``runs.parquet/part-*.parquet``, one atomic file each."""
+
+    def __init__(self, folder: Path, *, every: int = 8, seconds: float = 2.0) -> None:
+        self.folder = folder
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.rows: list[dict[str, Any]] = []
+        self.every = every
+        self.seconds = seconds
+        self.last = time.monotonic()
+        self.count = len(list(folder.glob("part-*.parquet")))
+
+    def add(self, row: dict[str, Any]) -> None:
+        self.rows.append(row)
+        if len(self.rows) >= self.every or time.monotonic() - self.last > self.seconds:
+            self.flush()
+
+    def flush(self) -> None:
+        if not self.rows:
+            return
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        table = pa.Table.from_pylist([_normalize(r) for r in self.rows], schema=_schema(self.rows))
+        name = f"part-{self.count:05d}-{os.getpid()}-{int(time.time() * 1e3)}.parquet"
+        atomic_write(self.folder / name, lambda tmp: pq.write_table(table, tmp))
+        self.count += 1
+        self.rows = []
+        self.last = time.monotonic()
+
+
+_TEXT = ("run_id", "status", "error", "strategy")
+_INT = ("replicate", "seed", "n_agents", "time_steps", "n_searches", "n_inactive")
+
+
+def _normalize(row: dict[str, Any]) -> dict[str, Any]:
+    out = dict(row)
+    for k in (*_INT, *METRICS):
+        out.setdefault(k, None)
+    for k in _TEXT:
+        out.setdefault(k, "")
+    return out
+
+
+def _schema(rows: list[dict[str, Any]]):
+    import pyarrow as pa
+
+    fields = [pa.field(k, pa.string()) for k in _TEXT]
+    fields += [pa.field(k, pa.int64()) for k in _INT]
+    fields += [pa.field(k, pa.float64()) for k in METRICS if k != "n_inactive"]
+    params = sorted({k for r in rows for k in r if k.startswith("param:")})
+    for k in params:
+        values = [r[k] for r in rows if k in r]
+        if all(isinstance(v, bool) for v in values):
+            t = pa.bool_()
+        elif all(isinstance(v, int) and not isinstance(v, bool) for v in values):
+            t = pa.int64()
+        elif all(isinstance(v, int | float) and not isinstance(v, bool) for v in values):
+            t = pa.float64()
+        else:
+            t = pa.string()
+        fields.append(pa.field(k, t))
+    return pa.schema(fields)
+
+
+def read_runs(out: str | os.PathLike[str]):
+    """All rows written so far, as a pandas DataFrame (empty if none)."""
+    import pandas as pd
+
+    folder = Path(out) / RUNS
+    parts = sorted(folder.glob("part-*.parquet")) if folder.is_dir() else []
+    if not parts:
+        return pd.DataFrame(columns=["run_id", "status"])
+    return pd.concat([pd.read_parquet(p) for p in parts], ignore_index=True)
+
+
+# ---------------------------------------------------------------------- executors
+
+
+def _executor(workers: int, scheduler: str | None):
+    """A context giving ``submit_all(runs) -> iterator of rows``, on Dask or a pool."""
+    try:
+        import distributed  # noqa: F401
+
+        have_dask = True
+    except ImportError:
+        have_dask = False
+    if scheduler is not None and not have_dask:
+        raise SweepError("--scheduler needs dask.distributed: pip install 'gvsearch[distributed]'")
+    return _dask(workers, scheduler) if have_dask else _pool(workers)
+
+
+@contextlib.contextmanager
+def _dask(workers: int, scheduler: str | None) -> Iterator[Callable]:
+    from distributed import Client, LocalCluster, as_completed
+
+    cluster = None
+    if scheduler is None:
+        cluster = LocalCluster(
+            n_workers=workers,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            dashboard_address=None,
+            env={"GVSEARCH_SWEEP_WORKER": "1", "NUMBA_NUM_THREADS": "1"},
+        )
+        client = Client(cluster)
+    else:
+        client = Client(scheduler)
+
+    def submit_all(runs: list[SweepRun]) -> Iterator[dict[str, Any]]:
+        futures = [
+            client.submit(execute, r, key=f"gvsearch-run-{r.run_id}", pure=False, retries=2)
+            for r in runs
+        ]
+        for fut in as_completed(futures):
+            try:
+                yield fut.result()
+            except Exception as exc:
+                run = runs[futures.index(fut)]
+                yield {
+                    "run_id": run.run_id,
+                    "replicate": run.replicate,
+                    "seed": run.seed,
+                    **{f"param:{k}": v for k, v in run.params.items()},
+                    "status": "failed",
+                    "error": f"{type(exc).__name__}: {exc}",
+                }
+
+    submit_all.client = client  # type: ignore[attr-defined]
+    try:
+        yield submit_all
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def _worker_init() -> None:
+    os.environ["GVSEARCH_SWEEP_WORKER"] = "1"
+
+
+@contextlib.contextmanager
+def _pool(workers: int) -> Iterator[Callable]:
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    # Spawn, not fork: a forked copy of a process whose OpenMP runtime (numba's threads)
+    # is running can crash or hang.
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(
+        max_workers=workers, initializer=_worker_init, mp_context=ctx
+    ) as pool:
+
+        def submit_all(runs: list[SweepRun]) -> Iterator[dict[str, Any]]:
+            futures = [pool.submit(execute, r) for r in runs]
+            for fut in as_completed(futures):
+                yield fut.result()
+
+        yield submit_all
+
+
+# ---------------------------------------------------------------------- the sweep
+
+
+@dataclass
+class SweepProgress:
+    """What a sweep's progress callback receives after every finished run."""
+
+    done: int
+    failed: int
+    total: int
+    skipped: int
+
+
+def sweep(
+    spec: str | os.PathLike[str],
+    out: str | os.PathLike[str],
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    resume: bool = False,
+    progress: Callable[[SweepProgress], None] | None = None,
+    on_executor: Callable[[Any], None] | None = None,
+):
+    """Run every scenario a sweep file describes; results stream to ``out/runs.parquet``.
+
+    Parameters
+    ----------
+    spec : path
+        The sweep TOML file.
+    out : path
+        Output folder: ``runs.parquet/``, then ``summary.csv`` and ``comparison.png``.
+    workers : int, optional
+        Worker processes of the local cluster (default: one per core).
+    scheduler : str, optional
+        Address of a running Dask scheduler to use instead of a local cluster.
+    resume : bool, default False
+        Skip every run already in ``out/runs.parquet``.
+    progress : callable, optional
+        Called with a :class:`SweepProgress` after each run.
+    on_executor : callable, optional
+        Called once with the executor (tests use it to reach the Dask client).
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per run (every run of the sweep, including earlier ones on resume).
+
+    Raises
+    ------
+    SweepError
+        On a bad sweep file (nothing is written), or when ``out`` already holds runs
+        and ``resume`` is False.
+    """
+    from .studies import write_summary
+
+    runs = load_sweep(spec)
+    out = Path(out)
+    existing = read_runs(out)
+    if len(existing) and not resume:
+        raise SweepError(f"{out} already holds {len(existing)} runs; pass --resume to continue")
+    done_ids = set(existing["run_id"]) if len(existing) else set()
+    todo = [r for r in runs if r.run_id not in done_ids]
+    skipped = len(runs) - len(todo)
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_text(out / "sweep.toml", Path(spec).read_text(encoding="utf-8"))
+    writer = _Parts(out / RUNS)
+    n_workers = workers or os.cpu_count() or 1
+    done = failed = 0
+    try:
+        if todo:
+            with _executor(n_workers, scheduler) as submit_all:
+                if on_executor is not None:
+                    on_executor(submit_all)
+                for row in submit_all(todo):
+                    writer.add(row)
+                    done += 1
+                    failed += row.get("status") != "ok"
+                    if progress is not None:
+                        progress(SweepProgress(done, failed, len(todo), skipped))
+    finally:
+        writer.flush()
+    table = read_runs(out)
+    table = table[table["run_id"].isin({r.run_id for r in runs})]
+    write_summary(table, [*runs[0].params] if runs else [], out)
+    return table.reset_index(drop=True)
