@@ -22,7 +22,7 @@ from .partition import (
 from .result import SearchResult
 from .scenario import Scenario, ScenarioError, load_scenario, run
 from .sensors import CustomSensor, GaussianSensor, QuadraticSensor, Sensor
-from .strategies import Progress, simulate
+from .strategies import Progress, Simulation, simulate
 from .sweep import SweepError, sweep
 
 __version__ = "0.1.0"
@@ -43,6 +43,7 @@ __all__ = [
     "ScenarioError",
     "SearchResult",
     "Sensor",
+    "Simulation",
     "SweepError",
     "__version__",
     "centroids",

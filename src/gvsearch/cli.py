@@ -80,10 +80,40 @@ class ProgressBar:
             self.bar.stop()
 
 
+def checkpoint_dir(out: Path) -> Path:
+    """Where a run writing into ``out`` keeps its checkpoint until it finishes."""
+    return out.with_name(out.name + ".checkpoint")
+
+
+class _StopFlag:
+    """SIGINT asks the loop to stop after the current step, with the state consistent."""
+
+    def __init__(self) -> None:
+        self.requested = False
+
+    def __enter__(self) -> _StopFlag:
+        import signal
+
+        self._old = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def _handle(self, signum, frame) -> None:
+        self.requested = True
+
+    def __exit__(self, *exc) -> None:
+        import signal
+
+        signal.signal(signal.SIGINT, self._old)
+
+
 @app.command()
 def run(
-    scenario: Annotated[Path, typer.Argument(help="Scenario TOML file.")],
-    out: Annotated[Path, typer.Option("--out", "-o", help="Folder to write results into.")],
+    scenario: Annotated[
+        Path | None, typer.Argument(help="Scenario TOML file (omit with --resume).")
+    ] = None,
+    out: Annotated[
+        Path | None, typer.Option("--out", "-o", help="Folder to write results into.")
+    ] = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
     overwrite: Annotated[
         bool, typer.Option("--overwrite", help="Replace OUT if it already holds files.")
@@ -91,40 +121,83 @@ def run(
     figures: Annotated[
         bool, typer.Option("--figures/--no-figures", help="Write the PNG figures.")
     ] = True,
+    checkpoint_every: Annotated[
+        int | None,
+        typer.Option(help="Write a checkpoint every N time steps (to OUT.checkpoint/).", min=1),
+    ] = None,
+    resume: Annotated[
+        Path | None,
+        typer.Option(help="Continue the interrupted run whose --out was this folder."),
+    ] = None,
 ) -> None:
     """Run one scenario and write summary.json, trajectories.csv, uncertainty.csv,
     result.nc, the resolved scenario.toml and figures into OUT.
 
     OUT appears only when everything was written: a failed or interrupted run leaves
-    nothing behind.
+    no OUT behind. Ctrl-C stops after the current time step and keeps a checkpoint in
+    OUT.checkpoint/, as --checkpoint-every N does every N steps; `gvsearch run
+    --resume OUT` continues from it and gives the same results as an uninterrupted run.
     """
+    import shutil
+
     from .outputs import write_run
-    from .scenario import run as run_scenario
 
     _agg()
+    if resume is not None:
+        out = resume
+        ckpt = checkpoint_dir(out)
+        if not (ckpt / "state.npz").is_file():
+            _fail(f"no checkpoint to resume in {ckpt}", code=2)
+        scenario = ckpt / "scenario.toml"
+    elif scenario is None or out is None:
+        _fail("give SCENARIO and --out DIR, or --resume DIR", code=2)
+    ckpt = checkpoint_dir(out)
     try:
         sc = load_scenario(scenario)
     except ScenarioError as exc:
         _fail(f"{scenario}:\n{exc}", code=2)
     if out.exists() and any(out.iterdir()) and not overwrite:
         _fail(f"{out} exists and is not empty; pass --overwrite to replace it")
-    steps = max(1, int(sc.strategy.max_time / sc.strategy.dt))
+    try:
+        sim = sc.simulation()
+        if resume is not None:
+            sim.restore(ckpt / "state.npz")
+    except ValueError as exc:
+        _fail(str(exc))
+    steps = max(1, sim.n_steps_max)
     bar = ProgressBar(steps, quiet=quiet)
 
-    def report(p) -> None:
-        status = f"searches {p.n_searches}  mean φ {p.mean_uncertainty:.4f}"
-        bar.update(round(p.time / sc.strategy.dt), status)
+    def save_checkpoint() -> None:
+        from ._io import atomic_text
 
-    try:
-        result = run_scenario(sc, progress=report)
-    except ValueError as exc:
-        bar.close()
-        _fail(str(exc))
-    except KeyboardInterrupt:
-        bar.close()
-        _fail("interrupted; nothing was written", code=130)
+        ckpt.mkdir(parents=True, exist_ok=True)
+        if not (ckpt / "scenario.toml").exists():
+            atomic_text(ckpt / "scenario.toml", sc.to_toml())
+        sim.save_checkpoint(ckpt / "state.npz")
+
+    with _StopFlag() as stop:
+        while not sim.done:
+            sim.step()
+            p = sim.progress()
+            bar.update(sim.steps, f"searches {p.n_searches}  mean φ {p.mean_uncertainty:.4f}")
+            if checkpoint_every and sim.steps % checkpoint_every == 0 and not sim.done:
+                save_checkpoint()
+            if stop.requested and not sim.done:
+                save_checkpoint()
+                bar.close()
+                _fail(
+                    f"interrupted at t = {sim.time:g}; checkpoint kept in {ckpt}/. "
+                    f"Resume with: gvsearch run --resume {out}",
+                    code=130,
+                )
     bar.close()
-    write_run(result, sc, out, figures=figures and sc.output.figures, overwrite=overwrite)
+    result = sim.result()
+    try:
+        write_run(result, sc, out, figures=figures and sc.output.figures, overwrite=overwrite)
+    except KeyboardInterrupt:
+        where = f"; the checkpoint in {ckpt}/ is kept" if ckpt.exists() else ""
+        _fail(f"interrupted while writing {out}; nothing was written{where}", code=130)
+    shutil.rmtree(ckpt, ignore_errors=True)
     s = result.summary()
     if not quiet:
         reached = (

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -13,6 +14,24 @@ __all__ = ["Grid"]
 # Largest grid the library will allocate fields for: a float64 field of this many
 # cells is 16 GiB, already most of a workstation's memory.
 MAX_CELLS = 2**31
+# What a simulation keeps per cell: density, two search buffers, winning value (float64)
+# and label (int32), plus temporaries.
+SIMULATION_BYTES_PER_CELL = 48
+
+
+def available_memory() -> int | None:
+    """Bytes of memory available to this process (Linux: MemAvailable), or None."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
 
 
 @dataclass(frozen=True, eq=False)
@@ -73,6 +92,15 @@ class Grid:
                 f"a grid of shape {shp} has {n_cells} cells; one float64 field alone would "
                 f"need {gib:.1f} GiB (the limit is {MAX_CELLS} cells)"
             )
+        if n_cells > 10_000_000:
+            need = n_cells * SIMULATION_BYTES_PER_CELL
+            avail = available_memory()
+            if avail is not None and need > avail:
+                raise ValueError(
+                    f"a grid of shape {shp} has {n_cells} cells; a simulation on it needs "
+                    f"about {need / 2**30:.1f} GiB ({SIMULATION_BYTES_PER_CELL} bytes per "
+                    f"cell) but only {avail / 2**30:.1f} GiB of memory is available"
+                )
         lo.flags.writeable = False
         hi.flags.writeable = False
         h = (hi - lo) / np.asarray(shp, dtype=np.float64)

@@ -203,7 +203,7 @@ class GaussianSpec(_Model):
 
     kind: Literal["gaussian"]
     k: Annotated[float, Field(gt=0.0, lt=1.0, allow_inf_nan=False)]
-    alpha: Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
+    alpha: Annotated[float, Field(gt=0.0, le=1e100, allow_inf_nan=False)]
     radius: PositiveFloat | None = None
 
     def build(self) -> Sensor:
@@ -425,6 +425,18 @@ class Scenario(_Model):
             "backend": self.backend,
         }
 
+    def simulation(self, **options: Any):
+        """A :class:`gvsearch.Simulation` of this scenario (``options`` override it)."""
+        from .strategies import Simulation
+
+        return Simulation(
+            self.grid(),
+            self.sensors(),
+            self.positions(),
+            self.initial_density(),
+            **(self.simulate_kwargs() | options),
+        )
+
     def resolved(self) -> Scenario:
         """The same scenario with generated agents written out and defaults filled in."""
         data = self.model_dump(mode="json")
@@ -523,15 +535,6 @@ def load_scenario(path: str | os.PathLike[str]) -> Scenario:
     return scenario
 
 
-def run(scenario: Scenario, **options: Any) -> SearchResult:
+def run(scenario: Scenario, *, progress: Any = None, **options: Any) -> SearchResult:
     """Simulate a scenario; ``options`` override :func:`gvsearch.simulate` arguments."""
-    from .strategies import simulate
-
-    kwargs = scenario.simulate_kwargs() | options
-    return simulate(
-        scenario.grid(),
-        scenario.sensors(),
-        scenario.positions(),
-        scenario.initial_density(),
-        **kwargs,
-    )
+    return scenario.simulation(**options).run(progress=progress)

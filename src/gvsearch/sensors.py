@@ -17,6 +17,9 @@ from numpy.typing import ArrayLike, NDArray
 
 __all__ = ["CustomSensor", "GaussianSensor", "QuadraticSensor", "Sensor"]
 
+# Beyond this, alpha * r^2 overflows for distances of order 1e100 or more.
+MAX_ALPHA = 1e100
+
 # Codes understood by the compiled kernels (see ``_kernels.py``).
 KIND_GAUSSIAN = 0
 KIND_QUADRATIC = 1
@@ -123,6 +126,9 @@ class GaussianSensor(Sensor):
         alpha = _finite("alpha", self.alpha)
         if alpha <= 0.0:
             raise ValueError(f"alpha must be positive, got {self.alpha!r}")
+        if alpha > MAX_ALPHA:
+            # alpha r^2 would overflow to inf over any realistic domain.
+            raise ValueError(f"alpha must be at most {MAX_ALPHA:g}, got {self.alpha!r}")
         object.__setattr__(self, "k", k)
         object.__setattr__(self, "alpha", alpha)
         object.__setattr__(self, "radius", _positive_radius(self.radius))

@@ -13,21 +13,26 @@ Both stop as soon as the mean uncertainty is at most ``target`` or time reaches
 
 from __future__ import annotations
 
+import json
 import math
+import os
+import zipfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ._io import atomic_write
 from .control import ControlLaw, Proportional
 from .grid import Grid
 from .partition import PassResult, Team, Workspace, check_can_search, check_positions, evaluate
 from .result import SearchResult
-from .sensors import Sensor, check_sensors
+from .sensors import Sensor, check_sensors, sensor_to_dict
 
-__all__ = ["simulate"]
+__all__ = ["Progress", "Simulation", "simulate"]
 
 STRATEGIES = ("hsds", "hcds")
 SavePhi = Literal["none", "searches", "all"]
@@ -116,52 +121,97 @@ def simulate(
     >>> bool(res.mean_uncertainty[-1] <= 0.5)
     True
     """
-    if strategy not in STRATEGIES:
-        raise ValueError(f"strategy must be 'hsds' or 'hcds', got {strategy!r}")
-    if save_phi not in ("none", "searches", "all"):
-        raise ValueError(f"save_phi must be 'none', 'searches' or 'all', got {save_phi!r}")
-    pos = check_positions(grid, positions)
-    team = check_sensors(sensors, pos.shape[0])
-    check_can_search(team)
-    phi = np.array(grid.check_field("phi0", phi0), dtype=np.float64, order="C")
-    if phi.min() < 0 or phi.max() > 1:
-        raise ValueError(
-            f"phi0 values must lie in [0, 1], got range [{phi.min():g}, {phi.max():g}]"
-        )
-    control = Proportional(0.5) if control is None else control
-    if not isinstance(control, ControlLaw):
-        raise ValueError(f"control must be a ControlLaw, got {type(control).__name__}")
-    control.check(pos.shape[0])
-    dt = _check_number("dt", dt)
-    tolerance = _check_number("tolerance", tolerance, positive=False)
-    target = _check_number("target", target, positive=False)
-    max_time = _check_number("max_time", max_time, positive=False)
-    if max_deploy_steps is not None and (
-        int(max_deploy_steps) != max_deploy_steps or max_deploy_steps < 1
-    ):
-        raise ValueError(f"max_deploy_steps must be a positive integer, got {max_deploy_steps!r}")
-    settings = {
-        "control": control.describe(),
-        "dt": dt,
-        "tolerance": tolerance,
-        "target": target,
-        "max_time": max_time,
-        "max_deploy_steps": max_deploy_steps,
-        "save_phi": save_phi,
-        "backend": backend,
-    }
-    run = _Run(grid, team, pos, phi, strategy, control, settings, backend)
-    while not run.done:
-        run.step()
-        if progress is not None:
-            progress(run.progress())
-    return run.result()
+    sim = Simulation(
+        grid,
+        sensors,
+        positions,
+        phi0,
+        strategy=strategy,
+        control=control,
+        dt=dt,
+        tolerance=tolerance,
+        target=target,
+        max_time=max_time,
+        max_deploy_steps=max_deploy_steps,
+        save_phi=save_phi,
+        backend=backend,
+    )
+    return sim.run(progress=progress)
 
 
-class _Run:
-    """The state of one simulation, advanced one time instant per :meth:`step`."""
+class Simulation:
+    """One simulation, advanced one time instant per :meth:`step`; can checkpoint.
 
-    def __init__(self, grid, team, pos, phi, strategy, control, settings, backend):
+    Takes the arguments of :func:`simulate` (which builds one and calls :meth:`run`).
+    Between steps the whole state can be written with :meth:`save_checkpoint` and put
+    back into a fresh simulation of the same scenario with :meth:`restore`; the resumed
+    run gives results identical to an uninterrupted one.
+
+    Examples
+    --------
+    >>> import gvsearch as gv
+    >>> grid = gv.Grid.square(10.0, 40)
+    >>> sim = gv.Simulation(grid, [gv.GaussianSensor(0.8, 0.1)], [[1.0, 1.0]],
+    ...                     grid.uniform(), strategy="hcds", target=0.5)
+    >>> while not sim.done:
+    ...     sim.step()
+    >>> bool(sim.result().mean_uncertainty[-1] <= 0.5)
+    True
+    """
+
+    def __init__(
+        self,
+        grid: Grid,
+        sensors: Sequence[Sensor],
+        positions: ArrayLike,
+        phi0: ArrayLike,
+        *,
+        strategy: str = "hcds",
+        control: ControlLaw | None = None,
+        dt: float = 1.0,
+        tolerance: float = 0.01,
+        target: float = 0.05,
+        max_time: float = 500.0,
+        max_deploy_steps: int | None = None,
+        save_phi: SavePhi = "searches",
+        backend: str = "numba",
+    ) -> None:
+        if strategy not in STRATEGIES:
+            raise ValueError(f"strategy must be 'hsds' or 'hcds', got {strategy!r}")
+        if save_phi not in ("none", "searches", "all"):
+            raise ValueError(f"save_phi must be 'none', 'searches' or 'all', got {save_phi!r}")
+        pos = check_positions(grid, positions)
+        team = check_sensors(sensors, pos.shape[0])
+        check_can_search(team)
+        phi = np.array(grid.check_field("phi0", phi0), dtype=np.float64, order="C")
+        if phi.min() < 0 or phi.max() > 1:
+            raise ValueError(
+                f"phi0 values must lie in [0, 1], got range [{phi.min():g}, {phi.max():g}]"
+            )
+        control = Proportional(0.5) if control is None else control
+        if not isinstance(control, ControlLaw):
+            raise ValueError(f"control must be a ControlLaw, got {type(control).__name__}")
+        control.check(pos.shape[0])
+        dt = _check_number("dt", dt)
+        tolerance = _check_number("tolerance", tolerance, positive=False)
+        target = _check_number("target", target, positive=False)
+        max_time = _check_number("max_time", max_time, positive=False)
+        if max_deploy_steps is not None and (
+            int(max_deploy_steps) != max_deploy_steps or max_deploy_steps < 1
+        ):
+            raise ValueError(
+                f"max_deploy_steps must be a positive integer, got {max_deploy_steps!r}"
+            )
+        settings = {
+            "control": control.describe(),
+            "dt": dt,
+            "tolerance": tolerance,
+            "target": target,
+            "max_time": max_time,
+            "max_deploy_steps": max_deploy_steps,
+            "save_phi": save_phi,
+            "backend": backend,
+        }
         self.grid = grid
         self.team = Team(team)
         self.workspace = Workspace(grid)
@@ -192,7 +242,13 @@ class _Run:
 
     def _evaluate(self, *, search: bool) -> PassResult:
         res = evaluate(
-            self.grid, self.pos, self.team, self.phi, search=search, backend=self.backend
+            self.grid,
+            self.pos,
+            self.team,
+            self.phi,
+            search=search,
+            backend=self.backend,
+            workspace=self.workspace,
         )
         self.phi = res.phi
         return res
@@ -261,6 +317,65 @@ class _Run:
         self._snapshot()
         if self.steps >= self.n_steps_max:
             self.done = True
+
+    def run(self, progress: Callable[[Progress], None] | None = None) -> SearchResult:
+        """Step until done, calling ``progress`` after every instant; the result."""
+        while not self.done:
+            self.step()
+            if progress is not None:
+                progress(self.progress())
+        return self.result()
+
+    # ------------------------------------------------------------------ checkpoints
+
+    def _signature(self) -> str:
+        return json.dumps(
+            {
+                "strategy": self.strategy,
+                "settings": self.settings,
+                "grid": [self.grid.lower.tolist(), self.grid.upper.tolist(), self.grid.shape],
+                "sensors": [sensor_to_dict(s) for s in self.team.sensors],
+            },
+            sort_keys=True,
+        )
+
+    def save_checkpoint(self, path: str | os.PathLike[str]) -> Path:
+        """Write the whole state to ``path`` (a ``.npz`` file), atomically."""
+        rec = {f"rec_{k}": np.asarray(v) for k, v in self.records.items()}
+        arrays = {
+            "signature": np.array(self._signature()),
+            "steps": np.array(self.steps),
+            "steps_since_search": np.array(self.steps_since_search),
+            "done": np.array(self.done),
+            "pos": self.pos,
+            "phi": self.phi,
+            "snap_time": np.asarray(self.snap_time),
+            "snaps": np.stack(self.snaps),
+            **rec,
+        }
+        return atomic_write(path, lambda tmp: np.savez(tmp, **arrays))
+
+    def restore(self, path: str | os.PathLike[str]) -> None:
+        """Continue from a checkpoint of the same scenario (raises ValueError otherwise)."""
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                state = {k: data[k] for k in data.files}
+        except (OSError, ValueError, zipfile.BadZipFile) as exc:
+            raise ValueError(f"cannot read checkpoint {path}: {exc}") from None
+        if str(state["signature"]) != self._signature():
+            raise ValueError(f"checkpoint {path} belongs to another scenario or settings")
+        self.steps = int(state["steps"])
+        self.steps_since_search = int(state["steps_since_search"])
+        self.done = bool(state["done"])
+        self.pos = np.ascontiguousarray(state["pos"])
+        self.phi = np.ascontiguousarray(state["phi"])
+        self.snap_time = state["snap_time"].tolist()
+        self.snaps = list(state["snaps"])
+        self.records = {k: list(state[f"rec_{k}"]) for k in _RECORDED}
+        self.records["time"] = [float(t) for t in self.records["time"]]
+        self.records["searched"] = [bool(x) for x in self.records["searched"]]
+        # The last pass is a pure function of positions and density: recompute it.
+        self.current = self._evaluate(search=False)
 
     def progress(self) -> Progress:
         return Progress(
