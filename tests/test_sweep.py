@@ -128,7 +128,7 @@ def test_interrupted_sweep_resumes_with_each_run_once(tmp_path):
 
 
 def test_killed_sweep_process_resumes_with_each_run_once(tmp_path):
-    s = spec(tmp_path, cells=100, max_time=200, replicates=6, target=0.01)
+    s = spec(tmp_path, cells=200, max_time=400, replicates=6, target=0.001)
     out = tmp_path / "out"
     cmd = [
         sys.executable,
@@ -147,7 +147,7 @@ def test_killed_sweep_process_resumes_with_each_run_once(tmp_path):
     )
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and not list((out / "runs.parquet").glob("part-*")):
-        time.sleep(0.2)
+        time.sleep(0.05)
     os.killpg(proc.pid, signal.SIGKILL)  # the client and its whole local cluster
     proc.wait()
     before = len(read_runs(out))

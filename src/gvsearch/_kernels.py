@@ -90,36 +90,7 @@ def _candidates(src, n_src, box, pos, kind, pa, pb, r2max, log_space, out_idx, o
 
 
 @numba.njit(cache=True, inline="always")
-def _row(
-    ix,
-    iy,
-    z0,
-    n_row,
-    qx,
-    qy,
-    qrow,
-    planar,
-    nt,
-    tidx,
-    cx,
-    cy,
-    cz,
-    ck,
-    ca,
-    cb,
-    cr,
-    log_space,
-    phi,
-    want_moments,
-    do_search,
-    labels,
-    value,
-    phi_out,
-    acc0,
-    acc1,
-    best,
-    slot,
-):
+def _row(ix, iy, z0, qx, qy, qrow, planar, cand, fields, flags, scratch):
     """Label one row of cells (along y for 2-D grids, along z for 3-D) from its tile's
     candidates; returns the row's sum of ``phi * f_best``. ``qrow`` holds the row's
     cell-centre coordinates.
@@ -127,7 +98,16 @@ def _row(
     Candidates come in increasing index order and only a strictly better score
     replaces the best, so ties go to the lowest index. The inner loop runs over the
     row's cells, which the compiler turns into SIMD code.
+
+    ``cand`` is the tile's candidates (count, indices, x, y, z, kind, a, b, r^2 max),
+    ``fields`` the grid arrays (phi, labels, value, phi_out), ``flags`` (log_space,
+    want_moments, do_search) and ``scratch`` the per-candidate sums and row buffers.
     """
+    nt, tidx, cx, cy, cz, ck, ca, cb, cr = cand
+    phi, labels, value, phi_out = fields
+    log_space, want_moments, do_search = flags
+    acc0, acc1, best, slot = scratch
+    n_row = qrow.size
     for k in range(n_row):
         best[k] = _NEG_INF
         slot[k] = -1
@@ -268,10 +248,13 @@ def fused_pass(
         cb = np.empty(n_agents)
         cr = np.empty(n_agents)
         box = np.empty(6)
-        rbest = np.empty(max(tile[1], tile[2]))
-        rslot = np.empty(max(tile[1], tile[2]), dtype=np.int64)
         acc0 = np.empty(n_agents)
         acc1 = np.empty((n_agents, 3))
+        rbest = np.empty(max(tile[1], tile[2]))
+        rslot = np.empty(max(tile[1], tile[2]), dtype=np.int64)
+        scratch = (acc0, acc1, rbest, rslot)
+        fields = (phi, labels, value, phi_out)
+        flags = (log_space, want_moments, do_search)
         s0 = part_s0[c]
         s1 = part_s1[c]
         h_acc = 0.0
@@ -315,69 +298,23 @@ def fused_pass(
                             acc1[m, 1] = 0.0
                             acc1[m, 2] = 0.0
                         for ix in range(x0, x1):
-                            qx = ax[ix]
-                            if planar:
-                                h_acc += _row(
-                                    ix,
-                                    y0,
-                                    0,
-                                    y1 - y0,
-                                    qx,
-                                    0.0,
-                                    ay[y0:y1],
-                                    True,
-                                    nt,
-                                    tidx,
-                                    cx,
-                                    cy,
-                                    cz,
-                                    ck,
-                                    ca,
-                                    cb,
-                                    cr,
-                                    log_space,
-                                    phi,
-                                    want_moments,
-                                    do_search,
-                                    labels,
-                                    value,
-                                    phi_out,
-                                    acc0,
-                                    acc1,
-                                    rbest,
-                                    rslot,
-                                )
-                                continue
-                            for iy in range(y0, y1):
+                            # 2-D: one row along y; 3-D: one row along z per y.
+                            cand = (nt, tidx, cx, cy, cz, ck, ca, cb, cr)
+                            for r in range(1 if planar else y1 - y0):
+                                iy = y0 + r
+                                qrow = ay[y0:y1] if planar else az[z0:z1]
                                 h_acc += _row(
                                     ix,
                                     iy,
                                     z0,
-                                    z1 - z0,
-                                    qx,
+                                    ax[ix],
                                     ay[iy],
-                                    az[z0:z1],
-                                    False,
-                                    nt,
-                                    tidx,
-                                    cx,
-                                    cy,
-                                    cz,
-                                    ck,
-                                    ca,
-                                    cb,
-                                    cr,
-                                    log_space,
-                                    phi,
-                                    want_moments,
-                                    do_search,
-                                    labels,
-                                    value,
-                                    phi_out,
-                                    acc0,
-                                    acc1,
-                                    rbest,
-                                    rslot,
+                                    qrow,
+                                    planar,
+                                    cand,
+                                    fields,
+                                    flags,
+                                    scratch,
                                 )
                         if want_moments:
                             for m in range(nt):

@@ -345,7 +345,9 @@ def _numba_pass(grid, pos, team, phi, want_moments, do_search, ws=None):
     has_phi = phi is not None
     phi3 = phi.reshape(tuple(shape3)) if has_phi else np.zeros((1, 1, 1))
     phi_out = ws.phi_out(phi).reshape(tuple(shape3)) if do_search else np.zeros((1, 1, 1))
-    axes = [*grid.axes, np.zeros(1)][:3]
+    flat = np.zeros(1)
+    flat.flags.writeable = False  # the same array type as the grid's read-only axes
+    axes = [*grid.axes, flat][:3]
     s0, s1, h_sum = fused_pass(
         *axes,
         tile,

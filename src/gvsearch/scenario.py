@@ -512,6 +512,18 @@ def from_dict(data: dict[str, Any], *, base_dir: str | os.PathLike[str] | None =
     return scenario
 
 
+def read_toml(path: Path, what: str, error: type[ValueError]) -> dict[str, Any]:
+    """Parse a TOML file, raising ``error`` with a readable message if it cannot."""
+    if not path.is_file():
+        raise error(f"{what} file not found: {path}")
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise error(f"{path} is not valid TOML: {exc}") from None
+    except UnicodeDecodeError:
+        raise error(f"{path} is not a UTF-8 text file") from None
+
+
 def load_scenario(path: str | os.PathLike[str]) -> Scenario:
     """Read and validate a scenario TOML file.
 
@@ -522,14 +534,7 @@ def load_scenario(path: str | os.PathLike[str]) -> Scenario:
         the key path and the value.
     """
     p = Path(path)
-    if not p.is_file():
-        raise ScenarioError(f"scenario file not found: {p}")
-    try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{p} is not valid TOML: {exc}") from None
-    except UnicodeDecodeError:
-        raise ScenarioError(f"{p} is not a UTF-8 text file") from None
+    data = read_toml(p, "scenario", ScenarioError)
     scenario = from_dict(data, base_dir=p.parent)
     scenario.initial_density()  # a missing or malformed density file is a scenario error
     return scenario

@@ -66,18 +66,12 @@ def simulate(
     positions: ArrayLike,
     phi0: ArrayLike,
     *,
-    strategy: str = "hcds",
-    control: ControlLaw | None = None,
-    dt: float = 1.0,
-    tolerance: float = 0.01,
-    target: float = 0.05,
-    max_time: float = 500.0,
-    max_deploy_steps: int | None = None,
-    save_phi: SavePhi = "searches",
-    backend: str = "numba",
     progress: Callable[[Progress], None] | None = None,
+    **options: Any,
 ) -> SearchResult:
     """Simulate a heterogeneous multi-agent search.
+
+    All options are keyword-only and those of :class:`Simulation`.
 
     Parameters
     ----------
@@ -121,22 +115,7 @@ def simulate(
     >>> bool(res.mean_uncertainty[-1] <= 0.5)
     True
     """
-    sim = Simulation(
-        grid,
-        sensors,
-        positions,
-        phi0,
-        strategy=strategy,
-        control=control,
-        dt=dt,
-        tolerance=tolerance,
-        target=target,
-        max_time=max_time,
-        max_deploy_steps=max_deploy_steps,
-        save_phi=save_phi,
-        backend=backend,
-    )
-    return sim.run(progress=progress)
+    return Simulation(grid, sensors, positions, phi0, **options).run(progress=progress)
 
 
 class Simulation:

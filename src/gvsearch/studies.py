@@ -9,9 +9,10 @@ import numpy as np
 
 from ._io import atomic_text, atomic_write
 
-__all__ = ["plot_comparison", "summarize", "write_summary"]
+__all__ = ["METRICS", "plot_comparison", "summarize", "write_summary"]
 
-SUMMARY_METRICS = (
+#: Per-run metrics that ``runs.parquet`` holds and ``summary.csv`` summarizes.
+METRICS = (
     "time_to_target",
     "searches_to_target",
     "final_mean_uncertainty",
@@ -48,7 +49,7 @@ def summarize(table, params: list[str]):
     for key, grp in groups:
         key = key if isinstance(key, tuple) else (key,)
         ok = grp[grp["status"] == "ok"]
-        for metric in SUMMARY_METRICS:
+        for metric in METRICS:
             values = ok[metric].to_numpy(dtype=float) if metric in ok else np.empty(0)
             values = values[np.isfinite(values)]
             n = values.size

@@ -32,7 +32,6 @@ import json
 import math
 import os
 import time
-import tomllib
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -42,19 +41,11 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, PositiveInt, ValidationError
 
 from ._io import atomic_text, atomic_write
-from .scenario import ScenarioError, format_validation_error, from_dict, load_scenario
+from .scenario import ScenarioError, format_validation_error, from_dict, load_scenario, read_toml
+from .studies import METRICS
 
 __all__ = ["METRICS", "SweepError", "SweepRun", "load_sweep", "sweep"]
 
-METRICS = (
-    "time_to_target",
-    "searches_to_target",
-    "final_mean_uncertainty",
-    "mean_path_length",
-    "max_path_length",
-    "n_inactive",
-    "wall_time",
-)
 RUNS = "runs.parquet"
 
 
@@ -147,12 +138,7 @@ def load_sweep(path: str | os.PathLike[str]) -> list[SweepRun]:
         On a malformed sweep file or any combination that is not a valid scenario.
     """
     p = Path(path)
-    if not p.is_file():
-        raise SweepError(f"sweep file not found: {p}")
-    try:
-        raw = tomllib.loads(p.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as exc:
-        raise SweepError(f"{p} is not valid TOML: {exc}") from None
+    raw = read_toml(p, "sweep", SweepError)
     try:
         spec = _SweepFile.model_validate(raw)
     except ValidationError as exc:
@@ -480,7 +466,6 @@ def sweep(
         On a bad sweep file (nothing is written), or when ``out`` already holds runs
         and ``resume`` is False.
     """
-    from .studies import write_summary
 
     runs = load_sweep(spec)
     out = Path(out)
@@ -510,5 +495,7 @@ def sweep(
         writer.flush()
     table = read_runs(out)
     table = table[table["run_id"].isin({r.run_id for r in runs})]
+    from .studies import write_summary
+
     write_summary(table, [*runs[0].params] if runs else [], out)
     return table.reset_index(drop=True)
