@@ -77,7 +77,11 @@ BAD = {
     "outside": (("position = [1.0, 1.0]", "position = [-1.0, 1.0]"), "lies outside"),
     "density shape": (
         ('kind = "uniform"\nvalue = 1.0', 'kind = "file"\npath = "d.npy"'),
-        "density.path",
+        "domain.cells is (200, 200)",
+    ),
+    "density missing": (
+        ('kind = "uniform"\nvalue = 1.0', 'kind = "file"\npath = "no.npy"'),
+        "density.path: file not found",
     ),
 }
 
