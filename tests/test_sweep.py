@@ -216,10 +216,21 @@ def test_an_existing_scheduler_is_used(tmp_path):
     from distributed import LocalCluster
 
     s = spec(tmp_path)
-    with LocalCluster(n_workers=2, threads_per_worker=1, host="127.0.0.1",
-                      dashboard_address=None) as cluster:
-        r = CliRunner().invoke(app, ["sweep", str(s), "--out", str(tmp_path / "o"), "-q",
-                                     "--scheduler", cluster.scheduler_address])
+    with LocalCluster(
+        n_workers=2, threads_per_worker=1, host="127.0.0.1", dashboard_address=None
+    ) as cluster:
+        r = CliRunner().invoke(
+            app,
+            [
+                "sweep",
+                str(s),
+                "--out",
+                str(tmp_path / "o"),
+                "-q",
+                "--scheduler",
+                cluster.scheduler_address,
+            ],
+        )
         assert r.exit_code == 0, r.output
         assert len(cluster.scheduler.task_prefixes) > 0  # the work went through it
     local = sweep(s, tmp_path / "local", workers=1)
