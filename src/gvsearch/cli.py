@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import sys
 import time
 from pathlib import Path
@@ -159,9 +160,15 @@ def run(
     if out.exists() and any(out.iterdir()) and not overwrite:
         _fail(f"{out} exists and is not empty; pass --overwrite to replace it")
     try:
-        sim = sc.simulation()
-        if resume is not None:
-            sim.restore(ckpt / "state.npz")
+        # The first pass compiles the kernel on a machine's first run (cached after).
+        with (
+            err.status("preparing (the first run on a machine compiles the kernel)")
+            if (not quiet)
+            else contextlib.nullcontext()
+        ):
+            sim = sc.simulation()
+            if resume is not None:
+                sim.restore(ckpt / "state.npz")
     except ValueError as exc:
         _fail(str(exc))
     steps = max(1, sim.n_steps_max)
