@@ -48,7 +48,9 @@ def _weight_factor(kind, b, value):
     return 1.0
 
 
-@numba.njit(cache=True, inline="always")
+# Not inlined: it runs once per tile, not per cell, and inlining its two call sites
+# costs a quarter of the first-run compile time for no measurable speed.
+@numba.njit(cache=True)
 def _candidates(src, n_src, box, pos, kind, pa, pb, r2max, log_space, out_idx, out_ub):
     """Agents of ``src[:n_src]`` that can win some cell of ``box``, with upper bounds.
 
