@@ -187,8 +187,6 @@ def bench_hcds_step(repeat: int) -> BenchRow:
 
 def bench_startup(example: Path) -> list[BenchRow]:
     """Cold (empty numba cache) and warm start of `gvsearch run` on a paper example."""
-    import numba
-
     rows = []
     cache = Path(tempfile.mkdtemp(prefix="gvsearch-numba-cache-"))
     env = {**os.environ, "NUMBA_CACHE_DIR": str(cache)}
@@ -224,7 +222,6 @@ def bench_startup(example: Path) -> list[BenchRow]:
             shutil.rmtree(out.parent, ignore_errors=True)
     finally:
         shutil.rmtree(cache, ignore_errors=True)
-    del numba
     return rows
 
 
