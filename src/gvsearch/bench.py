@@ -235,11 +235,12 @@ def run_benchmarks(
     """Run every case and return the rows (``quick`` shrinks the problem sizes)."""
     cells = 256 if quick else 1024
     rows = []
+    # scikit-learn last: its own OpenMP runtime's threads linger and slow what follows.
     for fn in (
         lambda: bench_large_2d(repeat, cells=cells, n_agents=250 if quick else 1000),
-        lambda: bench_lloyd(repeat, cells=cells, n_centres=250 if quick else 1000),
         lambda: bench_3d(repeat, cells=48 if quick else 128, n_agents=50 if quick else 200),
         lambda: bench_hcds_step(repeat),
+        lambda: bench_lloyd(repeat, cells=cells, n_centres=250 if quick else 1000),
     ):
         row = fn()
         rows.append(row)
