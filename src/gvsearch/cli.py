@@ -22,6 +22,8 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    # Markdown: docstring paragraphs reflow, and [sweep.grid] is not taken for markup.
+    rich_markup_mode="markdown",
 )
 err = Console(stderr=True)
 
