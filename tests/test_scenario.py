@@ -5,9 +5,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import gvsearch as gv
-from gvsearch.scenario import from_dict
+from gvsearch.scenario import dump_toml, from_dict
 
 EXAMPLES = sorted((Path(__file__).parent.parent / "examples").glob("*.toml"))
 
@@ -172,3 +174,25 @@ def test_not_toml_and_missing_file(tmp_path):
         gv.load_scenario(write(tmp_path, "[domain\n"))
     with pytest.raises(gv.ScenarioError, match="scenario file not found"):
         gv.load_scenario(tmp_path / "nope.toml")
+
+
+_scalars = st.one_of(
+    st.booleans(),
+    st.integers(-(2**63), 2**63 - 1),
+    st.floats(allow_nan=False, allow_infinity=False),
+    st.text(max_size=12),
+)
+_keys = st.text(min_size=1, max_size=8)
+_values = st.recursive(
+    _scalars,
+    lambda inner: st.one_of(
+        st.lists(inner, max_size=3), st.dictionaries(_keys, inner, max_size=3)
+    ),
+    max_leaves=12,
+)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.dictionaries(_keys, _values, max_size=6))
+def test_dump_toml_round_trips(doc):
+    assert tomllib.loads(dump_toml(doc)) == doc

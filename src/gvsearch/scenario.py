@@ -8,7 +8,9 @@ every problem is reported as a :class:`ScenarioError` naming the key path and va
 
 from __future__ import annotations
 
+import math
 import os
+import re
 import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -448,9 +450,58 @@ class Scenario(_Model):
 
     def to_toml(self) -> str:
         """TOML text of :meth:`resolved` that :func:`load_scenario` reads back."""
-        import tomli_w
+        return dump_toml(_drop_none(self.resolved().model_dump(mode="json")))
 
-        return tomli_w.dumps(_drop_none(self.resolved().model_dump(mode="json")))
+
+_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int | float):
+        return repr(v) if math.isfinite(v) else ("nan" if v != v else ("inf" if v > 0 else "-inf"))
+    if isinstance(v, str):
+        return _toml_string(v)
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{_toml_key(k)} = {_toml_value(x)}" for k, x in v.items()) + " }"
+    raise TypeError(f"cannot write {type(v).__name__} to TOML")
+
+
+def _toml_key(k: str) -> str:
+    return k if _BARE_KEY.fullmatch(k) else _toml_string(k)
+
+
+def _toml_string(text: str) -> str:
+    out = []
+    for ch in text:
+        if ch in '"\\':
+            out.append("\\" + ch)
+        elif ord(ch) < 0x20 or ord(ch) == 0x7F:
+            out.append(f"\\u{ord(ch):04x}")
+        else:
+            out.append(ch)
+    return '"' + "".join(out) + '"'
+
+
+def dump_toml(data: dict[str, Any]) -> str:
+    """TOML text laid out like the hand-written examples: scalars first, one ``[table]``
+    per sub-table, ``[[name]]`` for lists of tables, inline arrays and inline tables
+    below that."""
+    head, tables = [], []
+    for key, value in data.items():
+        if isinstance(value, dict):
+            body = "\n".join(f"{_toml_key(k)} = {_toml_value(v)}" for k, v in value.items())
+            tables.append(f"[{_toml_key(key)}]\n{body}\n")
+        elif isinstance(value, list) and value and all(isinstance(v, dict) for v in value):
+            for item in value:
+                body = "\n".join(f"{_toml_key(k)} = {_toml_value(v)}" for k, v in item.items())
+                tables.append(f"[[{_toml_key(key)}]]\n{body}\n")
+        else:
+            head.append(f"{_toml_key(key)} = {_toml_value(value)}")
+    return "\n".join(["\n".join(head) + "\n" if head else "", *tables]).lstrip("\n")
 
 
 def _drop_none(value: Any) -> Any:
