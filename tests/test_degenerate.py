@@ -221,3 +221,16 @@ def test_loader_returns_a_scenario_or_its_own_error(tmp_path_factory, doc):
         assert str(exc)
         return
     assert isinstance(sc, gv.Scenario)
+
+
+def test_snapshots_that_would_not_fit_are_refused_up_front(monkeypatch):
+    import gvsearch.strategies as strategies
+
+    monkeypatch.setattr(strategies, "available_memory", lambda: 10 * 2**20)  # 10 MiB
+    grid = gv.Grid.square(10.0, 200)
+    with pytest.raises(ValueError, match=r"could need up to .* GiB .* save_phi='none'"):
+        gv.simulate(grid, TEAM4[:1], [[1.0, 1.0]], grid.uniform(), max_time=500)
+    res = gv.simulate(
+        grid, TEAM4[:1], [[1.0, 1.0]], grid.uniform(), max_time=500, save_phi="none", target=0.5
+    )
+    assert res.phi_snapshots.shape[0] == 1

@@ -27,7 +27,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ._io import atomic_write
 from .control import ControlLaw, Proportional
-from .grid import Grid
+from .grid import Grid, available_memory
 from .partition import PassResult, Team, Workspace, check_can_search, check_positions, evaluate
 from .result import SearchResult
 from .sensors import Sensor, check_sensors, sensor_to_dict
@@ -118,6 +118,21 @@ def simulate(
     return Simulation(grid, sensors, positions, phi0, **options).run(progress=progress)
 
 
+def _check_snapshot_memory(grid: Grid, save_phi: str, n_steps: int) -> None:
+    """Refuse up front a run whose density snapshots could exhaust memory."""
+    if save_phi == "none":
+        return
+    need = (n_steps + 2) * grid.n_cells * 4  # float32, worst case: one per time instant
+    avail = available_memory()
+    if avail is not None and need > avail // 2:
+        raise ValueError(
+            f"keeping phi at every search could need up to {need / 2**30:.1f} GiB "
+            f"({n_steps + 2} snapshots of {grid.n_cells * 4 / 2**20:.1f} MiB) but only "
+            f"{avail / 2**30:.1f} GiB of memory is available; set save_phi='none' "
+            "(output.save_phi in a scenario file) or lower max_time"
+        )
+
+
 class Simulation:
     """One simulation, advanced one time instant per :meth:`step`; can checkpoint.
 
@@ -181,6 +196,7 @@ class Simulation:
             raise ValueError(
                 f"max_deploy_steps must be a positive integer, got {max_deploy_steps!r}"
             )
+        _check_snapshot_memory(grid, save_phi, math.floor(max_time / dt + 1e-9))
         settings = {
             "control": control.describe(),
             "dt": dt,
