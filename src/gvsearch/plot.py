@@ -240,7 +240,8 @@ def plot_trajectories(result: SearchResult, *, ax: Axes | None = None) -> dict[s
             arrowprops={"arrowstyle": "-", "color": c, "lw": 0.6},
         )
     _domain(ax, result.grid)
-    ax.set_title(f"{result.strategy.upper()} trajectories ({result.n_searches} searches)")
+    flat = " (x-y projection)" if result.grid.ndim == 3 else ""
+    ax.set_title(f"{result.strategy.upper()} trajectories{flat} ({result.n_searches} searches)")
     ax.legend(fontsize=8, loc="upper right")
     return out
 

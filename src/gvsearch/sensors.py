@@ -146,8 +146,8 @@ class GaussianSensor(Sensor):
         return KIND_GAUSSIAN, math.log(self.k), self.alpha
 
     def describe(self) -> str:
-        text = f"k={self.k:g}, α={self.alpha:g}"
-        return text if self.radius is None else f"{text}, R={self.radius:g}"
+        text = f"k={self.k:.3g}, α={self.alpha:.3g}"
+        return text if self.radius is None else f"{text}, R={self.radius:.3g}"
 
 
 @dataclass(frozen=True)
@@ -180,7 +180,7 @@ class QuadraticSensor(Sensor):
         return KIND_QUADRATIC, 0.0, 0.0
 
     def describe(self) -> str:
-        return "f=-r²" if self.radius is None else f"f=-r², R={self.radius:g}"
+        return "f=-r²" if self.radius is None else f"f=-r², R={self.radius:.3g}"
 
 
 @dataclass(frozen=True, eq=False)
@@ -248,7 +248,7 @@ class CustomSensor(Sensor):
         return np.asarray(self.log_node_fn(np.asarray(r2)), dtype=np.float64)
 
     def describe(self) -> str:
-        return self.name if self.radius is None else f"{self.name}, R={self.radius:g}"
+        return self.name if self.radius is None else f"{self.name}, R={self.radius:.3g}"
 
 
 def check_sensors(sensors: Sequence[Sensor], n_agents: int) -> tuple[Sensor, ...]:
