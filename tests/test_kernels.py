@@ -56,15 +56,15 @@ def test_pruning_is_exact_with_many_agents(ndim):
 
 
 def test_ties_go_to_the_lowest_index_in_both_backends():
-    grid = gv.Grid.square(4.0, 4)
     team = [gv.GaussianSensor(0.8, 0.3)] * 2
-    # Agents mirrored about x = 2: the cells' centres never tie, so shift to force ties.
-    pos = np.array([[1.0, 2.0], [3.0, 2.0]])
-    grid = gv.Grid([0.0, 0.0], [4.0, 4.0], (5, 4))  # a column of centres on x = 2
-    for backend in ("numba", "numpy"):
-        labels = gv.partition(grid, pos, team, backend=backend).labels
-        assert np.all(labels[2] == 0)
-        assert np.all(labels[:2] == 0) and np.all(labels[3:] == 1)
+    # Equal sensors mirrored about x = 2, and a column of cell centres exactly on x = 2:
+    # those cells tie and must go to agent 0, whichever agent is listed first.
+    grid = gv.Grid([0.0, 0.0], [4.0, 4.0], (5, 4))
+    for pos, first in (([[1.0, 2.0], [3.0, 2.0]], 0), ([[3.0, 2.0], [1.0, 2.0]], 1)):
+        for backend in ("numba", "numpy"):
+            labels = gv.partition(grid, pos, team, backend=backend).labels
+            assert np.all(labels[2] == 0)
+            assert np.all(labels[:2] == first) and np.all(labels[3:] == 1 - first)
 
 
 def test_underflow_far_from_every_sensor_is_ranked_in_log_space():
