@@ -309,7 +309,8 @@ def reproduce(
     """Regenerate the paper's experiments (Sections IV.E and X): partition, trajectory
     and uncertainty figures, and claims.csv / claims.md checking each claim.
 
-    Exits 1 if any claim does not hold.
+    DIR is replaced as a whole once everything is written. Exits 1 if any claim does
+    not hold.
     """
     from .reproduce import reproduce as run_all
 
