@@ -238,3 +238,17 @@ def test_unknown_backend_is_refused():
     grid = gv.Grid.square(10.0, 10)
     with pytest.raises(ValueError, match="backend must be"):
         gv.partition(grid, [[1, 1]], [gv.GaussianSensor(0.5, 0.1)], backend="cuda")
+
+
+def test_enclosed_by_names_the_surrounding_agent_only_when_there_is_one():
+    grid = gv.Grid.square(10.0, 100)
+    strong, weak = gv.GaussianSensor(0.8, 0.05), gv.GaussianSensor(0.8, 2.0)
+    # A weak sensor in the middle of a strong one's cell: nested.
+    part = gv.partition(grid, [[2.0, 2.0], [6.0, 6.0]], [strong, weak])
+    np.testing.assert_array_equal(part.enclosed_by, [-1, 0])
+    # The same weak cell against the boundary of Q: not nested.
+    part = gv.partition(grid, [[2.0, 2.0], [9.9, 6.0]], [strong, weak])
+    np.testing.assert_array_equal(part.enclosed_by, [-1, -1])
+    # Between two strong cells: bordered by two agents, not nested.
+    part = gv.partition(grid, [[2.0, 5.0], [5.0, 5.0], [8.0, 5.0]], [strong, weak, strong])
+    np.testing.assert_array_equal(part.enclosed_by, [-1, -1, -1])

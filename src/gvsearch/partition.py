@@ -112,27 +112,28 @@ class Partition:
         A cell is nested (the paper's Case 1 figure) when it does not touch the boundary
         of Q and every cell outside it that shares a face with it belongs to one agent.
         """
+        from scipy import ndimage
+
         out = np.full(self.n_agents, -1, dtype=np.int64)
-        for i in range(self.n_agents):
-            mine = self.labels == i
-            if not mine.any() or _touches_boundary(mine):
+        boxes = ndimage.find_objects(self.labels + 1)
+        for i, box in enumerate(boxes[: self.n_agents]):
+            # A cell touching the boundary of Q is not nested.
+            if box is None or any(
+                sl.start == 0 or sl.stop == n for sl, n in zip(box, self.grid.shape)
+            ):
                 continue
+            # The bounding box grown by one cell holds every face neighbour.
+            grown = tuple(slice(sl.start - 1, sl.stop + 1) for sl in box)
+            window = self.labels[grown]
+            mine = window == i
             around = set()
             for axis in range(self.grid.ndim):
                 for shift in (1, -1):
-                    moved = np.roll(mine, shift, axis=axis)
-                    around.update(np.unique(self.labels[moved & ~mine]).tolist())
+                    moved = np.roll(mine, shift, axis=axis)  # wraps only False margins
+                    around.update(np.unique(window[moved & ~mine]).tolist())
             if len(around) == 1:
                 out[i] = around.pop()
         return out
-
-
-def _touches_boundary(mask: NDArray[np.bool_]) -> bool:
-    for axis in range(mask.ndim):
-        m = np.moveaxis(mask, axis, 0)
-        if m[0].any() or m[-1].any():
-            return True
-    return False
 
 
 @dataclass(frozen=True, eq=False)
