@@ -1,5 +1,6 @@
 """Long runs survive interruption: checkpoints, SIGKILL, SIGINT, resume."""
 
+import dataclasses
 import os
 import random
 import signal
@@ -14,18 +15,11 @@ import pytest
 import gvsearch as gv
 
 EXAMPLES = Path(__file__).parent.parent / "examples"
-FIELDS = (
-    "time",
-    "positions",
-    "centroids",
-    "mass",
-    "mean_uncertainty",
-    "searched",
-    "objective",
-    "phi",
-    "labels",
-    "snapshot_time",
-    "phi_snapshots",
+# Every array a result holds: a field added later is compared too.
+FIELDS = tuple(
+    f.name
+    for f in dataclasses.fields(gv.SearchResult)
+    if f.name not in ("grid", "sensors", "strategy", "settings")
 )
 
 
