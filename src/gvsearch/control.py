@@ -6,30 +6,25 @@ dynamics in discrete time, ``p <- p + dt * u`` (Section IX), and are kept inside
 
 from __future__ import annotations
 
-import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ._validate import check_number
+
 __all__ = ["ConstantSpeed", "ControlLaw", "Proportional", "Saturated"]
 
 
-def _positive(name: str, value: float) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number, got {value!r}") from None
-    if not (math.isfinite(v) and v > 0):
-        raise ValueError(f"{name} must be positive and finite, got {value!r}")
-    return v
+def _positive_number(name: str, value: object) -> float:
+    return check_number(name, value, sign="positive")
 
 
 def _per_agent(name: str, value: float | ArrayLike) -> float | tuple[float, ...]:
     if np.ndim(value) == 0:
-        return _positive(name, value)  # type: ignore[arg-type]
-    return tuple(_positive(f"{name}[{i}]", v) for i, v in enumerate(np.ravel(value)))
+        return _positive_number(name, value)  # type: ignore[arg-type]
+    return tuple(_positive_number(f"{name}[{i}]", v) for i, v in enumerate(np.ravel(value)))
 
 
 def _broadcast(name: str, value: float | tuple[float, ...], n: int) -> NDArray[np.float64]:
@@ -67,7 +62,7 @@ class Proportional(ControlLaw):
     gain: float = 0.5
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "gain", _positive("gain", self.gain))
+        object.__setattr__(self, "gain", _positive_number("gain", self.gain))
 
     def velocity(self, positions: ArrayLike, centroids: ArrayLike) -> NDArray[np.float64]:
         return -self.gain * (np.asarray(positions) - np.asarray(centroids))
@@ -91,7 +86,7 @@ class Saturated(ControlLaw):
     max_speed: float | tuple[float, ...] = 1.0
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "gain", _positive("gain", self.gain))
+        object.__setattr__(self, "gain", _positive_number("gain", self.gain))
         object.__setattr__(self, "max_speed", _per_agent("max_speed", self.max_speed))
 
     def check(self, n_agents: int) -> None:
@@ -128,7 +123,7 @@ class ConstantSpeed(ControlLaw):
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "speed", _per_agent("speed", self.speed))
-        object.__setattr__(self, "slow_radius", _positive("slow_radius", self.slow_radius))
+        object.__setattr__(self, "slow_radius", _positive_number("slow_radius", self.slow_radius))
 
     def check(self, n_agents: int) -> None:
         _broadcast("speed", self.speed, n_agents)

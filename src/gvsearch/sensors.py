@@ -15,6 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ._validate import check_number
+
 __all__ = ["CustomSensor", "GaussianSensor", "QuadraticSensor", "Sensor"]
 
 # Beyond this, alpha * r^2 overflows for distances of order 1e100 or more.
@@ -79,22 +81,7 @@ class Sensor(ABC):
 
 
 def _positive_radius(radius: float | None) -> float | None:
-    if radius is None:
-        return None
-    r = _finite("radius", radius)
-    if r <= 0:
-        raise ValueError(f"radius must be positive, got {radius!r}")
-    return r
-
-
-def _finite(name: str, value: float) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number, got {value!r}") from None
-    if not math.isfinite(v):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    return v
+    return None if radius is None else check_number("radius", radius, sign="positive")
 
 
 @dataclass(frozen=True)
@@ -120,12 +107,10 @@ class GaussianSensor(Sensor):
     radius: float | None = None
 
     def __post_init__(self) -> None:
-        k = _finite("k", self.k)
+        k = check_number("k", self.k)
         if not 0.0 < k < 1.0:
             raise ValueError(f"k must lie in (0, 1), got {self.k!r}")
-        alpha = _finite("alpha", self.alpha)
-        if alpha <= 0.0:
-            raise ValueError(f"alpha must be positive, got {self.alpha!r}")
+        alpha = check_number("alpha", self.alpha, sign="positive")
         if alpha > MAX_ALPHA:
             # alpha r^2 would overflow to inf over any realistic domain.
             raise ValueError(f"alpha must be at most {MAX_ALPHA:g}, got {self.alpha!r}")

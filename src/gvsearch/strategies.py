@@ -26,6 +26,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ._io import atomic_write
+from ._validate import check_number
 from .control import ControlLaw, Proportional
 from .grid import Grid, available_memory
 from .partition import PassResult, Team, Workspace, check_can_search, check_positions, evaluate
@@ -47,17 +48,6 @@ class Progress:
     n_searches: int
     mean_uncertainty: float
     target: float
-
-
-def _check_number(name: str, value: float, *, positive: bool = True) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number, got {value!r}") from None
-    if not math.isfinite(v) or (v <= 0 if positive else v < 0):
-        kind = "positive" if positive else "non-negative"
-        raise ValueError(f"{name} must be {kind} and finite, got {value!r}")
-    return v
 
 
 def simulate(
@@ -186,10 +176,10 @@ class Simulation:
         if not isinstance(control, ControlLaw):
             raise ValueError(f"control must be a ControlLaw, got {type(control).__name__}")
         control.check(pos.shape[0])
-        dt = _check_number("dt", dt)
-        tolerance = _check_number("tolerance", tolerance, positive=False)
-        target = _check_number("target", target, positive=False)
-        max_time = _check_number("max_time", max_time, positive=False)
+        dt = check_number("dt", dt, sign="positive")
+        tolerance = check_number("tolerance", tolerance, sign="non-negative")
+        target = check_number("target", target, sign="non-negative")
+        max_time = check_number("max_time", max_time, sign="non-negative")
         if max_deploy_steps is not None and (
             int(max_deploy_steps) != max_deploy_steps or max_deploy_steps < 1
         ):
