@@ -47,6 +47,12 @@ Backend = Literal["numba", "numpy"]
 _CHUNK = 1 << 16
 
 
+def count_cells(labels: NDArray[np.integer], n_agents: int) -> NDArray[np.int64]:
+    """Grid cells per agent in a label array, shape (n_agents,); ``-1`` cells not counted."""
+    own = labels[labels >= 0]
+    return np.bincount(own.ravel(), minlength=n_agents).astype(np.int64)
+
+
 @dataclass(frozen=True, eq=False)
 class Partition:
     """A generalized Voronoi partition of a grid.
@@ -87,8 +93,7 @@ class Partition:
     @cached_property
     def cell_sizes(self) -> NDArray[np.int64]:
         """Number of grid cells owned by each agent, shape (n_agents,)."""
-        own = self.labels[self.labels >= 0]
-        return np.bincount(own.ravel(), minlength=self.n_agents).astype(np.int64)
+        return count_cells(self.labels, self.n_agents)
 
     @cached_property
     def n_pieces(self) -> NDArray[np.int64]:

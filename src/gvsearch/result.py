@@ -14,6 +14,7 @@ from numpy.typing import NDArray
 
 from ._io import atomic_write
 from .grid import Grid
+from .partition import count_cells
 from .sensors import Sensor, sensor_from_dict, sensor_to_dict
 
 __all__ = ["SearchResult"]
@@ -125,8 +126,7 @@ class SearchResult:
     @cached_property
     def cell_sizes(self) -> NDArray[np.int64]:
         """Grid cells owned by each agent in the final partition, shape (n_agents,)."""
-        own = self.labels[self.labels >= 0]
-        return np.bincount(own.ravel(), minlength=self.n_agents).astype(np.int64)
+        return count_cells(self.labels, self.n_agents)
 
     @property
     def n_inactive(self) -> int:
