@@ -332,6 +332,8 @@ class Scenario(_Model):
     output: OutputSpec = OutputSpec()
     backend: Literal["numba", "numpy"] = "numba"
     _base_dir: Path = PrivateAttr(default_factory=Path.cwd)
+    # load_scenario builds the density to validate it; keep it for the run.
+    _density: NDArray[np.float64] | None = PrivateAttr(default=None)
 
     @model_validator(mode="after")
     def _consistent(self) -> Scenario:
@@ -389,12 +391,22 @@ class Scenario(_Model):
         return np.array([a.position for a in self.agent_list()], dtype=np.float64)
 
     def initial_density(self) -> NDArray[np.float64]:
-        """The initial uncertainty field; raises ScenarioError naming ``density``."""
-        try:
-            return self.density.field(self.grid(), self._base_dir)
-        except ValueError as exc:
-            key = "density.path" if isinstance(self.density, FileDensity) else "density"
-            raise ScenarioError(f"{key}: {exc}") from None
+        """The initial uncertainty field (read-only; computed or read once).
+
+        Raises
+        ------
+        ScenarioError
+            Naming ``density`` (or ``density.path``) if it cannot be built.
+        """
+        if self._density is None:
+            try:
+                field = self.density.field(self.grid(), self._base_dir)
+            except ValueError as exc:
+                key = "density.path" if isinstance(self.density, FileDensity) else "density"
+                raise ScenarioError(f"{key}: {exc}") from None
+            field.flags.writeable = False
+            self._density = field
+        return self._density
 
     def control_law(self) -> ControlLaw:
         c = self.control
