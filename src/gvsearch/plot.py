@@ -402,25 +402,12 @@ def animate(
     phi_at(result, -1)  # refuse runs without densities before drawing anything
 
     fig, ax = plt.subplots(figsize=(5.5, 5))
-    extent = (grid.lower[0], grid.upper[0], grid.lower[1], grid.upper[1])
-    vmax = max(1e-12, float(result.phi_snapshots[0].max()))
-    image = ax.imshow(
-        phi_at(result, 0).T, origin="lower", extent=extent, cmap="viridis", vmin=0, vmax=vmax
-    )
-    fig.colorbar(image, ax=ax, label="uncertainty φ", shrink=0.85)
-    bounds = ax.add_collection(LineCollection([], colors="white", linewidths=0.7))
-    colors = agent_colors(result.n_agents)
+    # The initial density figure, whose artists each frame then updates.
+    art = plot_phi(result, snapshot=0, ax=ax)
+    image, bounds, dots = art["image"], art["boundaries"], art["agents"]
     halo = [patheffects.withStroke(linewidth=2.8, foreground="white")]
+    colors = agent_colors(result.n_agents)
     trails = [ax.plot([], [], color=c, lw=1.4, path_effects=halo)[0] for c in colors]
-    dots = ax.scatter(
-        result.positions[0, :, 0],
-        result.positions[0, :, 1],
-        c=colors,
-        edgecolors="black",
-        s=60,
-        zorder=5,
-    )
-    _domain(ax, grid)
 
     def draw(n: int) -> None:
         i = frames[n]
