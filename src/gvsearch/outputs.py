@@ -93,7 +93,7 @@ def write_run(
         (tmp / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
         _write_csv(tmp / "trajectories.csv", result.trajectory_table())
         _write_csv(tmp / "uncertainty.csv", result.uncertainty_table())
-        result.to_dataset().to_netcdf(tmp / "result.nc", engine="h5netcdf")
+        result.save(tmp / "result.nc")
         if scenario is not None:
             (tmp / "scenario.toml").write_text(scenario.to_toml())
         if figures:
