@@ -276,7 +276,7 @@ class Workspace:
         return self._phi[1] if phi_in is self._phi[0] else self._phi[0]
 
 
-def _numpy_pass(grid, pos, team, phi, want_moments, do_search, ws=None):
+def _numpy_pass(grid, pos, team, phi, do_search, ws=None):
     """Reference pass: loops over agents, vectorized over chunks of cells."""
     log_space = team.log_space
     n, d = pos.shape
@@ -315,10 +315,9 @@ def _numpy_pass(grid, pos, team, phi, want_moments, do_search, ws=None):
             if do_search:
                 rho = rho - removed
                 phi_out[idx[sel]] = rho
-            if want_moments:
-                w = -rho * team[i].dnode_dr2(r2)
-                s0[i] += np.sum(w)
-                s1[i] += w @ (q[sel] - pos[i])
+            w = -rho * team[i].dnode_dr2(r2)
+            s0[i] += np.sum(w)
+            s1[i] += w @ (q[sel] - pos[i])
     phi_used = phi_out.reshape(grid.shape) if do_search else phi
     return labels.reshape(grid.shape), value.reshape(grid.shape), phi_used, s0, s1, h_sum
 
@@ -332,7 +331,7 @@ def _squared_distance(q: NDArray[np.float64], p: NDArray[np.float64]) -> NDArray
     return r2
 
 
-def _numba_pass(grid, pos, team, phi, want_moments, do_search, ws=None):
+def _numba_pass(grid, pos, team, phi, do_search, ws=None):
     import numba
 
     from ._kernels import fused_pass
@@ -365,7 +364,7 @@ def _numba_pass(grid, pos, team, phi, want_moments, do_search, ws=None):
         r2max,
         team.log_space,
         phi3,
-        want_moments and has_phi,
+        has_phi,  # centroid sums need a density
         do_search and has_phi,
         labels,
         value,
@@ -444,7 +443,7 @@ def evaluate(
 ) -> PassResult:
     """:func:`voronoi_pass` on inputs already validated (the simulation loop's entry)."""
     impl = _numba_pass if _resolve_backend(backend, team) == "numba" else _numpy_pass
-    labels, value, phi_used, s0, s1, h_sum = impl(grid, pos, team, rho, True, search, workspace)
+    labels, value, phi_used, s0, s1, h_sum = impl(grid, pos, team, rho, search, workspace)
     dv = grid.cell_volume
     safe = np.where(s0 > 0, s0, 1.0)
     cent = np.where((s0 > 0)[:, None], pos + s1 / safe[:, None], pos)
