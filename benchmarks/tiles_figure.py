@@ -10,9 +10,9 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+from gvsearch.plot import boundary_segments
 
 import gvsearch as gv
-from gvsearch.plot import boundary_segments
 
 
 def candidates(pos, logk, alpha, x0, x1, y0, y1):

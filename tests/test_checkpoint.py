@@ -41,7 +41,7 @@ def long_scenario(tmp_path: Path, strategy: str = "hsds") -> Path:
 @pytest.mark.parametrize("stop_at", [0, 7, 40])
 def test_restore_continues_exactly(tmp_path, strategy, stop_at):
     sc = gv.load_scenario(EXAMPLES / f"paper_case1_{strategy}.toml")
-    sc = gv.scenario.from_dict(
+    sc = gv.scenarios.from_dict(
         {
             **sc.model_dump(mode="json"),
             "domain": {"lower": [0, 0], "upper": [10, 10], "cells": [60, 60]},

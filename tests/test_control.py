@@ -53,8 +53,8 @@ def test_per_agent_speed_count_must_match():
     with pytest.raises(ValueError, match="max_speed has 2 values for 3 agents"):
         gv.simulate(
             grid,
-            team,
             [[1, 1], [2, 2], [3, 3]],
+            team,
             grid.uniform(),
             control=gv.Saturated(0.5, [1.0, 2.0]),
         )
@@ -77,8 +77,8 @@ def test_deploy_phase_never_decreases_the_objective(law):
     phi = bump(grid, (7.0, 6.0), width=2.5)
     res = gv.simulate(
         grid,
-        team,
         pos,
+        team,
         phi,
         strategy="hsds",
         control=law,

@@ -7,7 +7,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import gvsearch as gv
-from gvsearch.scenario import ScenarioError, load_scenario
+from gvsearch.scenarios._scenario import ScenarioError, load_scenario
 
 TEAM4 = [gv.GaussianSensor(0.8, a) for a in (0.6, 0.08, 0.05, 0.2)]
 
@@ -21,7 +21,7 @@ def finite_result(res: gv.SearchResult) -> None:
 def test_agents_on_the_boundary_and_corners(strategy):
     grid = gv.Grid.square(10.0, 40)
     pos = [[0.0, 0.0], [10.0, 10.0], [0.0, 5.0], [10.0, 3.0]]
-    res = gv.simulate(grid, TEAM4, pos, grid.uniform(), strategy=strategy, target=0.2)
+    res = gv.simulate(grid, pos, TEAM4, grid.uniform(), strategy=strategy, target=0.2)
     finite_result(res)
     assert res.mean_uncertainty[-1] <= 0.2
 
@@ -30,7 +30,7 @@ def test_a_single_agent():
     grid = gv.Grid.square(10.0, 30)
     wide = [gv.GaussianSensor(0.8, 0.05)]
     res = gv.simulate(
-        grid, wide, [[2.0, 2.0]], grid.uniform(), strategy="hsds", target=0.5, tolerance=0.01
+        grid, [[2.0, 2.0]], wide, grid.uniform(), strategy="hsds", target=0.5, tolerance=0.01
     )
     finite_result(res)
     # A far-reaching sensor alone on a uniform density first deploys to Q's centre.
@@ -44,7 +44,7 @@ def test_more_agents_than_cells():
     rng = np.random.default_rng(0)
     pos = rng.uniform(0, 1, (20, 2))
     team = [gv.GaussianSensor(0.5, 1.0)] * 20
-    res = gv.simulate(grid, team, pos, grid.uniform(), target=0.1, max_time=30)
+    res = gv.simulate(grid, pos, team, grid.uniform(), target=0.1, max_time=30)
     finite_result(res)
     assert res.n_inactive >= 11  # 9 cells for 20 agents
     idle = res.cell_sizes == 0
@@ -57,7 +57,7 @@ def test_grids_one_cell_thick(shape):
     grid = gv.Grid(np.zeros(d), np.full(d, 6.0), shape)
     pos = np.full((2, d), 1.0)
     pos[1] = 5.0
-    res = gv.simulate(grid, TEAM4[:2], pos, grid.uniform(), target=0.3, max_time=50)
+    res = gv.simulate(grid, pos, TEAM4[:2], grid.uniform(), target=0.3, max_time=50)
     finite_result(res)
     assert (gv.partition(grid, pos, TEAM4[:2]).labels >= 0).all()
 
@@ -67,7 +67,7 @@ def test_nan_in_phi_is_named():
     phi = grid.uniform()
     phi[3, 4] = np.nan
     with pytest.raises(ValueError, match="phi0 holds 1 NaN"):
-        gv.simulate(grid, TEAM4[:1], [[1.0, 1.0]], phi)
+        gv.simulate(grid, [[1.0, 1.0]], TEAM4[:1], phi)
     with pytest.raises(ValueError, match="phi holds 1 NaN"):
         gv.centroids(grid, [[1.0, 1.0]], TEAM4[:1], phi)
 
@@ -77,7 +77,7 @@ def test_k_at_the_edges_of_its_range(k):
     grid = gv.Grid.square(10.0, 30)
     team = [gv.GaussianSensor(k, 0.1), gv.GaussianSensor(0.5, 0.1)]
     res = gv.simulate(
-        grid, team, [[2.0, 2.0], [8.0, 8.0]], grid.uniform(), target=0.3, max_time=40
+        grid, [[2.0, 2.0], [8.0, 8.0]], team, grid.uniform(), target=0.3, max_time=40
     )
     finite_result(res)
     assert np.all(res.phi >= 0)
@@ -97,7 +97,7 @@ def test_extreme_alphas_rank_in_log_space(alpha):
             assert part.labels[0, 0] == 0 and part.labels[-1, -1] == 1
         else:
             assert (part.labels == 0).all()  # all but equal sensors: the larger k wins
-    res = gv.simulate(grid, team, pos, grid.uniform(), target=0.0, max_time=5)
+    res = gv.simulate(grid, pos, team, grid.uniform(), target=0.0, max_time=5)
     finite_result(res)
 
 
@@ -224,13 +224,13 @@ def test_loader_returns_a_scenario_or_its_own_error(tmp_path_factory, doc):
 
 
 def test_snapshots_that_would_not_fit_are_refused_up_front(monkeypatch):
-    import gvsearch.strategies as strategies
+    import gvsearch.strategies._simulation as strategies
 
     monkeypatch.setattr(strategies, "available_memory", lambda: 10 * 2**20)  # 10 MiB
     grid = gv.Grid.square(10.0, 200)
     with pytest.raises(ValueError, match=r"could need up to .* GiB .* save_phi='none'"):
-        gv.simulate(grid, TEAM4[:1], [[1.0, 1.0]], grid.uniform(), max_time=500)
+        gv.simulate(grid, [[1.0, 1.0]], TEAM4[:1], grid.uniform(), max_time=500)
     res = gv.simulate(
-        grid, TEAM4[:1], [[1.0, 1.0]], grid.uniform(), max_time=500, save_phi="none", target=0.5
+        grid, [[1.0, 1.0]], TEAM4[:1], grid.uniform(), max_time=500, save_phi="none", target=0.5
     )
     assert res.phi_snapshots.shape[0] == 1

@@ -10,7 +10,7 @@ import pytest
 from PIL import Image
 
 import gvsearch as gv
-from gvsearch import plot
+from gvsearch import figures as plot
 
 TEAM = [gv.GaussianSensor(0.8, a) for a in (0.6, 0.08, 0.05, 0.2)]
 START = [[1.0, 1.0], [1.5, 1.0], [1.0, 1.5], [1.5, 1.5]]
@@ -21,7 +21,7 @@ def runs():
     grid = gv.Grid.square(10.0, 50)
     return {
         s: gv.simulate(
-            grid, TEAM, START, grid.uniform(), strategy=s, tolerance=0.1, target=0.2, max_time=150
+            grid, START, TEAM, grid.uniform(), strategy=s, tolerance=0.1, target=0.2, max_time=150
         )
         for s in ("hsds", "hcds")
     }
@@ -34,7 +34,7 @@ def _close():
 
 
 def test_sensor_curves():
-    lines = plot.plot_sensors(TEAM)
+    lines = plot.plot_sensors(TEAM)["lines"]
     assert len(lines) == 4
     np.testing.assert_allclose(lines[1].get_ydata()[0], 0.8)
 
@@ -58,9 +58,9 @@ def test_trajectories_mark_starts_and_searches(runs):
 
 def test_uncertainty_against_time_and_searches(runs):
     pair = [runs["hsds"], runs["hcds"]]
-    lines = plot.plot_uncertainty(pair, against="time")
+    lines = plot.plot_uncertainty(pair, against="time")["lines"]
     assert len(lines) == 4 and len(lines[0].get_xdata()) == runs["hsds"].time.size
-    lines = plot.plot_uncertainty(pair, against="searches")
+    lines = plot.plot_uncertainty(pair, against="searches")["lines"]
     assert len(lines[2].get_xdata()) == runs["hcds"].n_searches + 1
     with pytest.raises(ValueError, match="against must be"):
         plot.plot_uncertainty(pair, against="space")
@@ -76,7 +76,7 @@ def test_phi_heat_map(runs):
 
 def test_three_d_results_project_or_refuse():
     grid = gv.Grid([0, 0, 0], [4, 4, 4], (10, 10, 10))
-    res = gv.simulate(grid, TEAM[:2], [[1, 1, 1], [2, 2, 2]], grid.uniform(), target=0.5)
+    res = gv.simulate(grid, [[1, 1, 1], [2, 2, 2]], TEAM[:2], grid.uniform(), target=0.5)
     art = plot.plot_trajectories(res)
     assert len(art["paths"]) == 2
     with pytest.raises(ValueError, match="needs a 2-D grid"):
@@ -89,7 +89,7 @@ def test_result_methods_take_ax(runs):
     _fig, ax = plt.subplots()
     art = runs["hcds"].plot_trajectories(ax=ax)
     assert art["paths"][0].axes is ax
-    assert runs["hcds"].plot_uncertainty(ax=ax)[0].axes is ax
+    assert runs["hcds"].plot_uncertainty(ax=ax).ax is ax
 
 
 @pytest.mark.parametrize("every", [1, 3])
@@ -109,7 +109,7 @@ def test_animation_refuses_bad_requests(runs, tmp_path):
     with pytest.raises(ValueError, match=r"\.gif or \.mp4"):
         plot.animate(runs["hcds"], tmp_path / "a.avi")
     grid = gv.Grid.square(10.0, 20)
-    bare = gv.simulate(grid, TEAM, START, grid.uniform(), save_phi="none", target=0.5)
+    bare = gv.simulate(grid, START, TEAM, grid.uniform(), save_phi="none", target=0.5)
     with pytest.raises(ValueError, match="kept no densities"):
         plot.animate(bare, tmp_path / "b.gif")
     assert not list(tmp_path.iterdir())

@@ -8,7 +8,7 @@ from typer.testing import CliRunner
 
 import gvsearch as gv
 from gvsearch.cli import app
-from gvsearch.reproduce import CASES, paper_scenario, reproduce
+from gvsearch.paper import CASES, paper_scenario, reproduce
 
 EXAMPLES = Path(__file__).parent.parent / "examples"
 

@@ -8,7 +8,7 @@ import gvsearch as gv
 def result():
     grid = gv.Grid.square(10.0, 40)
     team = [gv.GaussianSensor(0.8, 0.2), gv.GaussianSensor(0.6, 0.1, radius=3.0)]
-    return gv.simulate(grid, team, [[1.0, 1.0], [2.0, 3.0]], grid.uniform(), target=0.3)
+    return gv.simulate(grid, [[1.0, 1.0], [2.0, 3.0]], team, grid.uniform(), target=0.3)
 
 
 def test_metrics_follow_from_the_arrays(result):

@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import gvsearch as gv
-from gvsearch.scenario import dump_toml, from_dict
+from gvsearch.scenarios._scenario import dump_toml, from_dict
 
 EXAMPLES = sorted((Path(__file__).parent.parent / "examples").glob("*.toml"))
 

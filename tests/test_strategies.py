@@ -21,7 +21,7 @@ def test_uncertainty_decays_at_least_geometrically(strategy):
     team = [gv.GaussianSensor(k, a) for k, a in zip((0.8, 0.5, 0.9, 0.6), PAPER_ALPHAS)]
     phi0 = bump(grid, (4.0, 6.0))
     res = gv.simulate(
-        grid, team, CORNER, phi0, strategy=strategy, target=1e-3, tolerance=0.1, max_time=2000
+        grid, CORNER, team, phi0, strategy=strategy, target=1e-3, tolerance=0.1, max_time=2000
     )
     assert res.mean_uncertainty[-1] <= 1e-3
     assert res.time_to_target == res.time[-1]
@@ -40,8 +40,8 @@ def test_hcds_is_faster_in_time_and_hsds_uses_fewer_searches():
     """Section X on the paper's Case 1 sensors."""
     grid, team = _case1()
     kw = {"control": gv.Proportional(0.5), "target": 0.05, "max_time": 500, "tolerance": 0.1}
-    hsds = gv.simulate(grid, team, CORNER, grid.uniform(), strategy="hsds", **kw)
-    hcds = gv.simulate(grid, team, CORNER, grid.uniform(), strategy="hcds", **kw)
+    hsds = gv.simulate(grid, CORNER, team, grid.uniform(), strategy="hsds", **kw)
+    hcds = gv.simulate(grid, CORNER, team, grid.uniform(), strategy="hcds", **kw)
     assert hsds.time_to_target is not None and hcds.time_to_target is not None
     assert hcds.time_to_target < hsds.time_to_target
     assert hsds.searches_to_target < hcds.searches_to_target
@@ -50,11 +50,11 @@ def test_hcds_is_faster_in_time_and_hsds_uses_fewer_searches():
 
 def test_hcds_searches_every_step_and_hsds_only_when_deployed():
     grid, team = _case1(60)
-    hcds = gv.simulate(grid, team, CORNER, grid.uniform(), strategy="hcds", target=0.2)
+    hcds = gv.simulate(grid, CORNER, team, grid.uniform(), strategy="hcds", target=0.2)
     assert not hcds.searched[0] and hcds.searched[1:].all()
     np.testing.assert_allclose(np.diff(hcds.time), 1.0)
     hsds = gv.simulate(
-        grid, team, CORNER, grid.uniform(), strategy="hsds", target=0.2, tolerance=0.05
+        grid, CORNER, team, grid.uniform(), strategy="hsds", target=0.2, tolerance=0.05
     )
     for t in np.flatnonzero(hsds.searched):
         # The search came at an instant where all agents sat at their centroids.
@@ -67,8 +67,8 @@ def test_max_deploy_steps_forces_a_search():
     grid, team = _case1(50)
     res = gv.simulate(
         grid,
-        team,
         CORNER,
+        team,
         grid.uniform(),
         strategy="hsds",
         tolerance=1e-9,
@@ -83,8 +83,8 @@ def test_stops_at_max_time_and_counts_time_in_dt():
     grid, team = _case1(40)
     res = gv.simulate(
         grid,
-        team,
         CORNER,
+        team,
         grid.uniform(),
         strategy="hcds",
         dt=0.5,
@@ -98,7 +98,7 @@ def test_stops_at_max_time_and_counts_time_in_dt():
 
 def test_zero_uncertainty_stops_at_once():
     grid, team = _case1(30)
-    res = gv.simulate(grid, team, CORNER, np.zeros(grid.shape))
+    res = gv.simulate(grid, CORNER, team, np.zeros(grid.shape))
     assert res.n_steps == 0 and res.n_searches == 0
     assert res.time_to_target == 0.0 and np.isfinite(res.centroids).all()
 
@@ -109,8 +109,8 @@ def test_range_limited_sensors_search_only_within_range(strategy):
     team = [gv.GaussianSensor(0.8, a, radius=1.5) for a in PAPER_ALPHAS]
     res = gv.simulate(
         grid,
-        team,
         CORNER,
+        team,
         grid.uniform(),
         strategy=strategy,
         max_time=60,
@@ -131,7 +131,7 @@ def test_range_limited_sensors_search_only_within_range(strategy):
 def test_agents_stay_in_the_domain_even_with_overshooting_gain():
     grid, team = _case1(40)
     res = gv.simulate(
-        grid, team, CORNER, grid.uniform(), control=gv.Proportional(3.0), max_time=20, target=0.0
+        grid, CORNER, team, grid.uniform(), control=gv.Proportional(3.0), max_time=20, target=0.0
     )
     assert grid.contains(res.positions.reshape(-1, 2)).all()
 
@@ -139,7 +139,7 @@ def test_agents_stay_in_the_domain_even_with_overshooting_gain():
 @pytest.mark.parametrize(
     ("kwargs", "match"),
     [
-        ({"strategy": "greedy"}, "strategy must be 'hsds' or 'hcds'"),
+        ({"strategy": "zigzag"}, "strategy must be a Strategy or one of 'hsds', 'hcds'"),
         ({"dt": 0}, "dt must be positive"),
         ({"target": -1}, "target must be non-negative"),
         ({"max_deploy_steps": 0}, "max_deploy_steps must be a positive integer"),
@@ -149,20 +149,20 @@ def test_agents_stay_in_the_domain_even_with_overshooting_gain():
 def test_bad_options_are_refused(kwargs, match):
     grid, team = _case1(20)
     with pytest.raises(ValueError, match=match):
-        gv.simulate(grid, team, CORNER, grid.uniform(), **kwargs)
+        gv.simulate(grid, CORNER, team, grid.uniform(), **kwargs)
 
 
 def test_phi_outside_unit_interval_and_quadratic_sensors_are_refused():
     grid, team = _case1(20)
     with pytest.raises(ValueError, match=r"phi0 values must lie in \[0, 1\]"):
-        gv.simulate(grid, team, CORNER, np.full(grid.shape, 1.5))
+        gv.simulate(grid, CORNER, team, np.full(grid.shape, 1.5))
     with pytest.raises(ValueError, match="cannot search"):
-        gv.simulate(grid, [gv.QuadraticSensor()] * 4, CORNER, grid.uniform())
+        gv.simulate(grid, CORNER, [gv.QuadraticSensor()] * 4, grid.uniform())
 
 
 def test_progress_callback_sees_every_instant():
     grid, team = _case1(30)
     seen = []
-    res = gv.simulate(grid, team, CORNER, grid.uniform(), target=0.3, progress=seen.append)
+    res = gv.simulate(grid, CORNER, team, grid.uniform(), target=0.3, progress=seen.append)
     assert [p.time for p in seen] == list(res.time[1:])
     assert seen[-1].mean_uncertainty == res.mean_uncertainty[-1]

@@ -12,7 +12,7 @@ import pytest
 from typer.testing import CliRunner
 
 from gvsearch.cli import app
-from gvsearch.sweep import SweepError, SweepRun, execute, load_sweep, read_runs, sweep
+from gvsearch.studies._sweep import SweepError, SweepRun, execute, load_sweep, read_runs, sweep
 
 SPEC = """
 [base]

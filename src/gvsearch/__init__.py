@@ -4,13 +4,21 @@ Implements Guruprasad & Ghose, "Generalized Voronoi Partition Based Multi-Agent 
 using Heterogeneous Sensors": the generalized partition, generalized centroids, the
 objective and its gradient, the search update, proportional, saturated and
 constant-speed control, and the HSDS and HCDS search strategies, in 2-D and 3-D.
+
+The package is laid out by job (``docs/architecture.md``): ``space`` (grids, domains),
+``core`` (sensors and the partition pass), ``results``, ``strategies`` (control laws,
+HSDS, HCDS, the simulation), ``scenarios`` (TOML files), ``runs`` (the library runner
+and run folders), ``figures``, ``studies`` (sweeps), ``paper`` (the reproduction) and
+``cli``. Everything a user needs is importable from ``gvsearch`` itself.
 """
 
-from .control import ConstantSpeed, ControlLaw, Proportional, Saturated
-from .grid import Grid
-from .partition import (
+from .core import (
+    CustomSensor,
+    GaussianSensor,
     Partition,
     PassResult,
+    QuadraticSensor,
+    Sensor,
     centroids,
     check_positions,
     gradient,
@@ -19,18 +27,35 @@ from .partition import (
     search,
     voronoi_pass,
 )
-from .result import SearchResult
-from .scenario import Scenario, ScenarioError, load_scenario, run
-from .sensors import CustomSensor, GaussianSensor, QuadraticSensor, Sensor
-from .strategies import Progress, Simulation, simulate
-from .sweep import SweepError, sweep
+from .results import SearchResult
+from .runs import run
+from .scenarios import Scenario, ScenarioError, load_scenario
+from .space import Box, Domain, Grid
+from .strategies import (
+    HCDS,
+    HSDS,
+    ConstantSpeed,
+    ControlLaw,
+    Progress,
+    Proportional,
+    Saturated,
+    Simulation,
+    SimulationOptions,
+    Strategy,
+    simulate,
+)
+from .studies import SweepError, sweep
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 __all__ = [
+    "HCDS",
+    "HSDS",
+    "Box",
     "ConstantSpeed",
     "ControlLaw",
     "CustomSensor",
+    "Domain",
     "GaussianSensor",
     "Grid",
     "Partition",
@@ -44,6 +69,8 @@ __all__ = [
     "SearchResult",
     "Sensor",
     "Simulation",
+    "SimulationOptions",
+    "Strategy",
     "SweepError",
     "__version__",
     "centroids",

@@ -25,7 +25,7 @@ import math
 import numba
 import numpy as np
 
-from .sensors import KIND_GAUSSIAN
+from ._sensors import KIND_GAUSSIAN
 
 _NEG_INF = -math.inf
 

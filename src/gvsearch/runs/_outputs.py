@@ -1,4 +1,4 @@
-"""The run folder that ``gvsearch run`` writes (its files are fixed by SPEC.md).
+"""The run folder that ``gvsearch run`` writes (docs/conventions.md lists its files).
 
 ``summary.json``, ``trajectories.csv``, ``uncertainty.csv``, ``result.nc``,
 ``scenario.toml`` and the PNG figures, all written into a temporary folder that is
@@ -15,9 +15,9 @@ from typing import Any
 
 import numpy as np
 
-from ._io import atomic_directory, atomic_write
-from .result import SearchResult
-from .scenario import Scenario
+from .._io import atomic_directory, atomic_write
+from ..results._result import SearchResult
+from ..scenarios._scenario import Scenario
 
 __all__ = ["FIGURES", "write_figures", "write_run"]
 
@@ -40,7 +40,7 @@ def write_figures(result: SearchResult, folder: str | os.PathLike[str]) -> list[
     """
     import matplotlib.pyplot as plt
 
-    from . import plot
+    from ..figures import _plot as plot
 
     folder = Path(folder)
     written = []

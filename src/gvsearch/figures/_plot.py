@@ -16,8 +16,9 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import matplotlib
 import matplotlib.pyplot as plt
@@ -27,12 +28,15 @@ from matplotlib.collections import LineCollection
 from matplotlib.colors import ListedColormap
 from numpy.typing import ArrayLike, NDArray
 
-from .grid import Grid
-from .partition import partition
-from .result import SearchResult
-from .sensors import Sensor
+from ..core._partition import partition
+from ..core._sensors import Sensor
+from ..space._grid import Grid
+
+if TYPE_CHECKING:  # results import figures (lazily), never the other way
+    from ..results._result import SearchResult
 
 __all__ = [
+    "PlotResult",
     "agent_colors",
     "animate",
     "plot_partition",
@@ -45,6 +49,24 @@ __all__ = [
 # Okabe & Ito's colour-blind-safe palette (black left out: it marks nodes and lines).
 OKABE_ITO = ("#0072B2", "#E69F00", "#009E73", "#D55E00", "#56B4E9", "#CC79A7", "#F0E442")
 STRATEGY_STYLE = {"hsds": ("#0072B2", "-"), "hcds": ("#D55E00", "--")}
+
+
+@dataclass
+class PlotResult:
+    """What every plot function returns: the axes it drew on and its artists by name.
+
+    ``result["nodes"]`` is ``result.artists["nodes"]``; curves are under ``"lines"``.
+    """
+
+    ax: Axes
+    artists: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def figure(self) -> Any:
+        return self.ax.figure
+
+    def __getitem__(self, name: str) -> Any:
+        return self.artists[name]
 
 
 def agent_colors(n: int) -> list[str]:
@@ -95,12 +117,13 @@ def boundary_segments(grid: Grid, labels: NDArray[np.integer]) -> NDArray[np.flo
 
 def plot_sensors(
     sensors: Sequence[Sensor], *, r_max: float = 10.0, ax: Axes | None = None
-) -> list[Any]:
+) -> PlotResult:
     """Sensor effectiveness ``f(r) = 1 - beta(r)`` against distance, one curve per sensor.
 
     Returns
     -------
-    list of Line2D
+    PlotResult
+        Curves under ``"lines"``.
     """
     ax = _axes(ax)
     r = np.linspace(0.0, r_max, 400)
@@ -116,7 +139,7 @@ def plot_sensors(
     ax.set_ylim(bottom=0)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    return lines
+    return PlotResult(ax, {"lines": lines})
 
 
 def plot_partition(
@@ -128,7 +151,7 @@ def plot_partition(
     standard: bool = True,
     annotate: bool = True,
     ax: Axes | None = None,
-) -> dict[str, Any]:
+) -> PlotResult:
     """The generalized Voronoi partition: cells by agent, '*' nodes, parameters.
 
     Parameters
@@ -197,10 +220,10 @@ def plot_partition(
             )
     _domain(ax, grid)
     ax.set_title("Generalized Voronoi partition")
-    return out
+    return PlotResult(ax, out)
 
 
-def plot_trajectories(result: SearchResult, *, ax: Axes | None = None) -> dict[str, Any]:
+def plot_trajectories(result: SearchResult, *, ax: Axes | None = None) -> PlotResult:
     """Agent paths: '+' at the start, 'o' at each search instant, one colour per agent.
 
     3-D results are projected onto the x-y plane.
@@ -243,7 +266,7 @@ def plot_trajectories(result: SearchResult, *, ax: Axes | None = None) -> dict[s
     flat = " (x-y projection)" if result.grid.ndim == 3 else ""
     ax.set_title(f"{result.strategy.upper()} trajectories{flat} ({result.n_searches} searches)")
     ax.legend(fontsize=8, loc="upper right")
-    return out
+    return PlotResult(ax, out)
 
 
 def plot_uncertainty(
@@ -251,7 +274,7 @@ def plot_uncertainty(
     *,
     against: str = "time",
     ax: Axes | None = None,
-) -> list[Any]:
+) -> PlotResult:
     """Mean uncertainty against time steps or number of searches; 'o' marks searches.
 
     Parameters
@@ -262,12 +285,13 @@ def plot_uncertainty(
 
     Returns
     -------
-    list of Line2D
+    PlotResult
+        Curves under ``"lines"``.
     """
     if against not in ("time", "searches"):
         raise ValueError(f"against must be 'time' or 'searches', got {against!r}")
     ax = _axes(ax)
-    runs = [results] if isinstance(results, SearchResult) else list(results)
+    runs = [results] if hasattr(results, "mean_uncertainty") else list(results)
     lines = []
     for res in runs:
         color, style = STRATEGY_STYLE.get(res.strategy, ("black", "-"))
@@ -289,12 +313,10 @@ def plot_uncertainty(
     ax.set_title("Mean uncertainty vs " + ("time" if against == "time" else "searches"))
     ax.grid(alpha=0.3)
     ax.legend()
-    return lines
+    return PlotResult(ax, {"lines": lines})
 
 
-def plot_phi(
-    result: SearchResult, *, snapshot: int = -1, ax: Axes | None = None
-) -> dict[str, Any]:
+def plot_phi(result: SearchResult, *, snapshot: int = -1, ax: Axes | None = None) -> PlotResult:
     """The uncertainty density at a saved instant, with the partition and the agents.
 
     Parameters
@@ -337,7 +359,7 @@ def plot_phi(
     out["agents"] = ax.scatter(pos[:, 0], pos[:, 1], c=colors, edgecolors="black", s=60, zorder=5)
     _domain(ax, grid)
     ax.set_title(f"Uncertainty at t = {t:g}")
-    return out
+    return PlotResult(ax, out)
 
 
 def phi_at(result: SearchResult, index: int) -> NDArray[np.float32]:
@@ -386,7 +408,7 @@ def animate(
     import matplotlib.pyplot as plt
     from matplotlib import animation, patheffects
 
-    from ._io import atomic_write
+    from .._io import atomic_write
 
     grid = result.grid
     _need_2d(grid, "animate")

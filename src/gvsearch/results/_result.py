@@ -7,15 +7,18 @@ import os
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from ._io import atomic_write
-from .grid import Grid
-from .partition import count_cells
-from .sensors import Sensor, sensor_from_dict, sensor_to_dict
+from .._io import atomic_write
+from ..core._partition import count_cells
+from ..core._sensors import Sensor, sensor_from_dict, sensor_to_dict
+from ..space._grid import Grid
+
+if TYPE_CHECKING:
+    from ..figures._plot import PlotResult
 
 __all__ = ["SearchResult"]
 
@@ -55,7 +58,11 @@ class SearchResult:
     phi_snapshots : ndarray of float32, shape (n_snapshots, *grid.shape)
         Saved densities (the initial one, then per ``save_phi``).
     settings : dict
-        Control law, dt, tolerance, target, max_time and the other options.
+        The simulation's options as :meth:`SimulationOptions.to_dict` writes them
+        (strategy, control law, dt, tolerance, target, max_time, ...);
+        ``SimulationOptions.from_dict(result.settings)`` gives the options object back.
+    mask : ndarray of bool of shape ``grid.shape``, optional
+        Cells of the search space when it is not the whole box (None: all cells).
     """
 
     grid: Grid
@@ -73,6 +80,7 @@ class SearchResult:
     snapshot_time: NDArray[np.float64]
     phi_snapshots: NDArray[np.float32]
     settings: dict[str, Any] = field(default_factory=dict)
+    mask: NDArray[np.bool_] | None = None
 
     # ------------------------------------------------------------------ metrics
 
@@ -153,21 +161,21 @@ class SearchResult:
 
     # ------------------------------------------------------------------ figures
 
-    def plot_trajectories(self, **kwargs: Any) -> dict[str, Any]:
-        """:func:`gvsearch.plot.plot_trajectories` of this result."""
-        from .plot import plot_trajectories
+    def plot_trajectories(self, **kwargs: Any) -> PlotResult:
+        """:func:`gvsearch.figures.plot_trajectories` of this result."""
+        from ..figures._plot import plot_trajectories
 
         return plot_trajectories(self, **kwargs)
 
-    def plot_uncertainty(self, **kwargs: Any) -> list[Any]:
-        """:func:`gvsearch.plot.plot_uncertainty` of this result."""
-        from .plot import plot_uncertainty
+    def plot_uncertainty(self, **kwargs: Any) -> PlotResult:
+        """:func:`gvsearch.figures.plot_uncertainty` of this result."""
+        from ..figures._plot import plot_uncertainty
 
         return plot_uncertainty(self, **kwargs)
 
-    def plot_phi(self, **kwargs: Any) -> dict[str, Any]:
-        """:func:`gvsearch.plot.plot_phi` of this result."""
-        from .plot import plot_phi
+    def plot_phi(self, **kwargs: Any) -> PlotResult:
+        """:func:`gvsearch.figures.plot_phi` of this result."""
+        from ..figures._plot import plot_phi
 
         return plot_phi(self, **kwargs)
 
@@ -226,6 +234,8 @@ class SearchResult:
             "radius": (("agent",), param("radius")),
             "path_length": (("agent",), self.path_length),
         }
+        if self.mask is not None:
+            data["mask"] = (axes, self.mask.astype(np.int8))
         coords = {
             "time": self.time,
             "agent": np.arange(self.n_agents),
@@ -269,6 +279,7 @@ class SearchResult:
             snapshot_time=ds["snapshot_time"].values,
             phi_snapshots=ds["phi_snapshots"].values.astype(np.float32),
             settings=json.loads(ds.attrs["settings"]),
+            mask=ds["mask"].values.astype(bool) if "mask" in ds else None,
         )
 
     def save(self, path: str | os.PathLike[str]) -> Path:

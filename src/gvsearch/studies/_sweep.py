@@ -40,9 +40,15 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, PositiveInt, ValidationError
 
-from ._io import atomic_text, atomic_write
-from .scenario import ScenarioError, format_validation_error, from_dict, load_scenario, read_toml
-from .studies import METRICS
+from .._io import atomic_text, atomic_write
+from ..scenarios._scenario import (
+    ScenarioError,
+    format_validation_error,
+    from_dict,
+    load_scenario,
+    read_toml,
+)
+from ._stats import METRICS
 
 __all__ = ["METRICS", "SweepError", "SweepRun", "load_sweep", "sweep"]
 
@@ -210,7 +216,7 @@ def execute(run: SweepRun) -> dict[str, Any]:
     start = time.perf_counter()
     try:
         _single_threaded()
-        from .scenario import run as run_scenario
+        from ..runs._runner import run as run_scenario
 
         sc = from_dict(run.scenario, base_dir=run.base_dir)
         res = run_scenario(sc, save_phi="none")
@@ -495,7 +501,7 @@ def sweep(
         writer.flush()
     table = read_runs(out)
     table = table[table["run_id"].isin({r.run_id for r in runs})]
-    from .studies import write_summary
+    from ._stats import write_summary
 
     write_summary(table, [*runs[0].params] if runs else [], out)
     return table.reset_index(drop=True)

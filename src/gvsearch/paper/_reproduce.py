@@ -18,12 +18,12 @@ from typing import Any
 
 import numpy as np
 
-from .grid import Grid
-from .partition import partition
-from .result import SearchResult
-from .scenario import Scenario, from_dict
-from .scenario import run as run_scenario
-from .sensors import GaussianSensor
+from ..core._partition import partition
+from ..core._sensors import GaussianSensor
+from ..results._result import SearchResult
+from ..runs._runner import run as run_scenario
+from ..scenarios._scenario import Scenario, from_dict
+from ..space._grid import Grid
 
 __all__ = ["CASES", "CHOICES", "Claim", "paper_scenario", "reproduce"]
 
@@ -314,7 +314,7 @@ def claims_csv(claims: list[Claim]) -> str:
 def _figures(runs, folder: Path, cells: int, dpi: int) -> list[str]:
     import matplotlib.pyplot as plt
 
-    from . import plot
+    from ..figures import _plot as plot
 
     grid = Grid.square(10.0, cells)
     nodes = np.array(CHOICES["partition_nodes"])
@@ -410,7 +410,7 @@ def reproduce(
     -------
     list of Claim
     """
-    from ._io import atomic_directory
+    from .._io import atomic_directory
 
     say = progress or (lambda msg: None)
     runs: dict[tuple[int, str], SearchResult] = {}

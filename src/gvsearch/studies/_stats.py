@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._io import atomic_text, atomic_write
+from .._io import atomic_text, atomic_write
 
 __all__ = ["METRICS", "plot_comparison", "summarize", "write_summary"]
 
@@ -81,7 +81,7 @@ def plot_comparison(summary, params: list[str], *, metric: str = "time_to_target
     """
     import matplotlib.pyplot as plt
 
-    from .plot import STRATEGY_STYLE, agent_colors
+    from ..figures._plot import STRATEGY_STYLE, agent_colors
 
     if ax is None:
         _, ax = plt.subplots(figsize=(6, 4.5))

@@ -12,8 +12,10 @@ This module holds the paper's Sections III and IV in discrete form:
 * the search update ``phi <- phi (1 - f_best)`` (eq. ``phiupdate_het``).
 
 All of it comes from one pass over the grid, :func:`voronoi_pass`; the other functions
-are views of that pass. Two backends compute it: ``"numpy"``, a plain reference that
-loops over agents, and ``"numba"``, the fused, tile-pruned kernel of ``_kernels.py``.
+are views of that pass. Every function takes the search space first (a :class:`Grid`
+or a :class:`~gvsearch.space.Domain`), then positions, sensors and density. The pass
+itself runs on a backend of ``_backends.py``: ``"numpy"``, the reference of
+``_reference.py``, or ``"numba"``, the fused, tile-pruned kernel of ``_numba_kernel.py``.
 """
 
 from __future__ import annotations
@@ -26,8 +28,11 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .grid import Grid
-from .sensors import Sensor, check_sensors
+from ..space._domain import Domain, as_domain
+from ..space._grid import Grid
+from ._backends import resolve_backend
+from ._sensors import Sensor, check_sensors
+from ._team import Team, Workspace, check_can_search
 
 __all__ = [
     "Partition",
@@ -42,13 +47,11 @@ __all__ = [
 ]
 
 Backend = Literal["numba", "numpy"]
-
-# Cells per chunk in the numpy reference: bounds its temporaries to a few MiB.
-_CHUNK = 1 << 16
+Space = Grid | Domain
 
 
 def count_cells(labels: NDArray[np.integer], n_agents: int) -> NDArray[np.int64]:
-    """Grid cells per agent in a label array, shape (n_agents,); ``-1`` cells not counted."""
+    """Grid cells per agent in a label array, shape (n_agents,); negative labels not counted."""
     own = labels[labels >= 0]
     return np.bincount(own.ravel(), minlength=n_agents).astype(np.int64)
 
@@ -59,10 +62,11 @@ class Partition:
 
     Attributes
     ----------
-    grid : Grid
+    space : Grid or Domain
     positions : ndarray of shape (n_agents, n_dims)
     labels : ndarray of int32, of shape ``grid.shape``
-        Owning agent of each cell, ``-1`` where no sensor reaches.
+        Owning agent of each cell, ``-1`` where no sensor reaches, ``-2`` outside the
+        search space (cells a domain's mask leaves out).
     value : ndarray of shape ``grid.shape``
         The winning node function value ``f_best`` (0 where unassigned).
     """
@@ -173,12 +177,12 @@ class PassResult:
         return 2.0 * self._first_moment
 
 
-def check_positions(grid: Grid, positions: ArrayLike) -> NDArray[np.float64]:
-    """Validate agent positions against a grid.
+def check_positions(space: Space, positions: ArrayLike) -> NDArray[np.float64]:
+    """Validate agent positions against a search space.
 
     Parameters
     ----------
-    grid : Grid
+    space : Grid or Domain
     positions : array_like of shape (n_agents, n_dims)
 
     Returns
@@ -191,6 +195,8 @@ def check_positions(grid: Grid, positions: ArrayLike) -> NDArray[np.float64]:
         On a wrong shape, NaN or infinite coordinates, agents outside the closed box,
         or two agents at the same point (the partition needs distinct nodes).
     """
+    domain = as_domain(space)
+    grid = domain.grid
     try:
         p = np.array(positions, dtype=np.float64, ndmin=2)
     except (TypeError, ValueError):
@@ -210,6 +216,12 @@ def check_positions(grid: Grid, positions: ArrayLike) -> NDArray[np.float64]:
             f"positions[{i}] = {p[i].tolist()} lies outside the domain "
             f"[{grid.lower.tolist()}, {grid.upper.tolist()}]"
         )
+    blocked = ~domain.contains(p)
+    if blocked.any():
+        i = int(np.flatnonzero(blocked)[0])
+        raise ValueError(
+            f"positions[{i}] = {p[i].tolist()} is not a free point of {domain.describe()}"
+        )
     order = np.lexsort(p.T[::-1])
     same = np.all(p[order[1:]] == p[order[:-1]], axis=1)
     if same.any():
@@ -219,180 +231,8 @@ def check_positions(grid: Grid, positions: ArrayLike) -> NDArray[np.float64]:
     return np.ascontiguousarray(p)
 
 
-def check_can_search(team: Sequence[Sensor]) -> None:
-    """Raise ValueError naming the sensors whose node function is no detection probability."""
-    cannot = [i for i, s in enumerate(team) if not s.can_search]
-    if cannot:
-        raise ValueError(
-            f"sensors {cannot} cannot search: their node function is not a detection "
-            "probability (QuadraticSensor only deploys)"
-        )
-
-
-class Team:
-    """A team's sensors with what the passes need precomputed once.
-
-    ``simulate`` builds one and reuses it every time step; the public functions build
-    one per call.
-    """
-
-    def __init__(self, sensors: Sequence[Sensor]) -> None:
-        self.sensors = tuple(sensors)
-        # Compare log f when every sensor has one: exact where f underflows.
-        self.log_space = all(s.log_node(np.zeros(1)) is not None for s in self.sensors)
-        params = [s._kernel_params() for s in self.sensors]
-        self.compiled = None
-        if all(p is not None for p in params):
-            self.compiled = (
-                np.array([p[0] for p in params], dtype=np.int64),
-                np.array([p[1] for p in params], dtype=np.float64),
-                np.array([p[2] for p in params], dtype=np.float64),
-                np.array([np.inf if s.radius is None else s.radius**2 for s in self.sensors]),
-            )
-
-    def __len__(self) -> int:
-        return len(self.sensors)
-
-    def __getitem__(self, i: int) -> Sensor:
-        return self.sensors[i]
-
-
-class Workspace:
-    """Output buffers reused across passes on one grid (saves allocation and page faults).
-
-    A pass run with a workspace returns arrays that the next pass overwrites; the
-    density of a search alternates between two buffers so that input and output differ.
-    """
-
-    def __init__(self, grid: Grid) -> None:
-        self.labels = np.empty(grid.shape, dtype=np.int32)
-        self.value = np.empty(grid.shape)
-        self._phi: list[NDArray[np.float64]] = []
-        self._shape = grid.shape
-
-    def phi_out(self, phi_in: NDArray[np.float64]) -> NDArray[np.float64]:
-        if not self._phi:
-            self._phi = [np.empty(self._shape), np.empty(self._shape)]
-        return self._phi[1] if phi_in is self._phi[0] else self._phi[0]
-
-
-def _numpy_pass(grid, pos, team, phi, do_search, ws=None):
-    """Reference pass: loops over agents, vectorized over chunks of cells."""
-    log_space = team.log_space
-    n, d = pos.shape
-    axes = grid.axes
-    labels = np.empty(grid.n_cells, dtype=np.int32)
-    value = np.zeros(grid.n_cells)
-    phi_flat = None if phi is None else phi.ravel()
-    phi_out = None if phi is None else phi_flat.copy()
-    s0 = np.zeros(n)
-    s1 = np.zeros((n, d))
-    h_sum = 0.0
-    for start in range(0, grid.n_cells, _CHUNK):
-        idx = np.arange(start, min(start + _CHUNK, grid.n_cells))
-        q = np.stack([axes[k][i] for k, i in enumerate(np.unravel_index(idx, grid.shape))], 1)
-        best = np.full(idx.size, -np.inf)
-        win = np.full(idx.size, -1, dtype=np.int32)
-        for i, s in enumerate(team):
-            r2 = _squared_distance(q, pos[i])
-            sc = s.log_node(r2) if log_space else s.node(r2)
-            if s.radius is not None:
-                sc = np.where(r2 <= s.radius**2, sc, -np.inf)
-            better = sc > best
-            best[better] = sc[better]
-            win[better] = i
-        labels[idx] = win
-        for i in np.unique(win[win >= 0]):
-            sel = np.flatnonzero(win == i)
-            r2 = _squared_distance(q[sel], pos[i])
-            f = team[i].node(r2)
-            value[idx[sel]] = f
-            if phi is None:
-                continue
-            rho = phi_flat[idx[sel]]
-            removed = rho * f
-            h_sum += float(np.sum(removed))
-            if do_search:
-                rho = rho - removed
-                phi_out[idx[sel]] = rho
-            w = -rho * team[i].dnode_dr2(r2)
-            s0[i] += np.sum(w)
-            s1[i] += w @ (q[sel] - pos[i])
-    phi_used = phi_out.reshape(grid.shape) if do_search else phi
-    return labels.reshape(grid.shape), value.reshape(grid.shape), phi_used, s0, s1, h_sum
-
-
-def _squared_distance(q: NDArray[np.float64], p: NDArray[np.float64]) -> NDArray[np.float64]:
-    # Same operation order as the compiled kernel, so both give bit-identical r^2.
-    r2 = np.zeros(q.shape[0])
-    for k in range(q.shape[1]):
-        dk = q[:, k] - p[k]
-        r2 += dk * dk
-    return r2
-
-
-def _numba_pass(grid, pos, team, phi, do_search, ws=None):
-    import numba
-
-    from ._kernels import fused_pass
-
-    n, d = pos.shape
-    pad = 3 - d
-    shape3 = np.array(grid.shape + (1,) * pad, dtype=np.int64)
-    tile = np.array((16, 16, 1) if d == 2 else (8, 8, 8), dtype=np.int64)
-    block = np.array((8, 8, 1) if d == 2 else (4, 4, 4), dtype=np.int64)
-    pos3 = np.ascontiguousarray(np.concatenate([pos, np.zeros((n, pad))], axis=1))
-    kind, pa, pb, r2max = team.compiled
-    if ws is None:
-        ws = Workspace(grid)
-    labels = ws.labels.reshape(tuple(shape3))
-    value = ws.value.reshape(tuple(shape3))
-    has_phi = phi is not None
-    phi3 = phi.reshape(tuple(shape3)) if has_phi else np.zeros((1, 1, 1))
-    phi_out = ws.phi_out(phi).reshape(tuple(shape3)) if do_search else np.zeros((1, 1, 1))
-    flat = np.zeros(1)
-    flat.flags.writeable = False  # the same array type as the grid's read-only axes
-    axes = [*grid.axes, flat][:3]
-    s0, s1, h_sum = fused_pass(
-        *axes,
-        tile,
-        block,
-        pos3,
-        kind,
-        pa,
-        pb,
-        r2max,
-        team.log_space,
-        phi3,
-        has_phi,  # centroid sums need a density
-        do_search and has_phi,
-        labels,
-        value,
-        phi_out,
-        4 * numba.get_num_threads(),
-    )
-    out_phi = phi_out.reshape(grid.shape) if do_search else phi
-    return (
-        labels.reshape(grid.shape),
-        value.reshape(grid.shape),
-        out_phi,
-        s0,
-        np.ascontiguousarray(s1[:, :d]),
-        float(h_sum),
-    )
-
-
-def _resolve_backend(backend: str, team: Team) -> str:
-    if backend not in ("numba", "numpy"):
-        raise ValueError(f"backend must be 'numba' or 'numpy', got {backend!r}")
-    if backend == "numba" and team.compiled is None:
-        # The compiled kernel knows only the built-in sensor families.
-        return "numpy"
-    return backend
-
-
 def voronoi_pass(
-    grid: Grid,
+    space: Space,
     positions: ArrayLike,
     sensors: Sequence[Sensor],
     phi: ArrayLike | None = None,
@@ -404,7 +244,9 @@ def voronoi_pass(
 
     Parameters
     ----------
-    grid : Grid
+    space : Grid or Domain
+        The search space; cells outside a domain's mask are labelled ``-2`` and count
+        in no sum.
     positions : array_like of shape (n_agents, n_dims)
     sensors : sequence of Sensor, one per agent
     phi : array_like of shape ``grid.shape``, optional
@@ -421,18 +263,19 @@ def voronoi_pass(
     -------
     PassResult
     """
-    pos = check_positions(grid, positions)
+    domain = as_domain(space)
+    pos = check_positions(domain, positions)
     team = check_sensors(sensors, pos.shape[0])
-    rho = None if phi is None else np.ascontiguousarray(grid.check_field("phi", phi))
+    rho = None if phi is None else domain.restrict("phi", phi)
     if search:
         if rho is None:
             raise ValueError("search=True needs the density phi")
         check_can_search(team)
-    return evaluate(grid, pos, Team(team), rho, search=search, backend=backend)
+    return evaluate(domain, pos, Team(team), rho, search=search, backend=backend)
 
 
 def evaluate(
-    grid: Grid,
+    domain: Domain,
     pos: NDArray[np.float64],
     team: Team,
     rho: NDArray[np.float64] | None,
@@ -441,9 +284,15 @@ def evaluate(
     backend: str,
     workspace: Workspace | None = None,
 ) -> PassResult:
-    """:func:`voronoi_pass` on inputs already validated (the simulation loop's entry)."""
-    impl = _numba_pass if _resolve_backend(backend, team) == "numba" else _numpy_pass
-    labels, value, phi_used, s0, s1, h_sum = impl(grid, pos, team, rho, search, workspace)
+    """:func:`voronoi_pass` on inputs already validated (the simulation loop's entry).
+
+    ``rho`` must be zero outside the domain's mask (:meth:`Domain.restrict`).
+    """
+    grid = domain.grid
+    impl = resolve_backend(backend, team)
+    labels, value, phi_used, s0, s1, h_sum = impl(
+        grid, pos, team, rho, domain.mask, search, workspace
+    )
     dv = grid.cell_volume
     safe = np.where(s0 > 0, s0, 1.0)
     cent = np.where((s0 > 0)[:, None], pos + s1 / safe[:, None], pos)
@@ -459,17 +308,19 @@ def evaluate(
 
 
 def partition(
-    grid: Grid,
+    space: Space,
     positions: ArrayLike,
     sensors: Sequence[Sensor],
     *,
     backend: Backend = "numba",
 ) -> Partition:
-    """The generalized Voronoi partition of ``grid`` by agents at ``positions``.
+    """The generalized Voronoi partition of ``space`` by agents at ``positions``.
 
     Parameters
     ----------
-    grid : Grid
+    space : Grid or Domain
+        The search space; cells outside a domain's mask are labelled ``-2`` and count
+        in no sum.
     positions : array_like of shape (n_agents, n_dims)
     sensors : sequence of Sensor, one per agent
     backend : {"numba", "numpy"}, default "numba"
@@ -488,11 +339,11 @@ def partition(
     >>> sorted(part.neighbors)
     [(0, 1)]
     """
-    return voronoi_pass(grid, positions, sensors, None, backend=backend).partition
+    return voronoi_pass(space, positions, sensors, None, backend=backend).partition
 
 
 def centroids(
-    grid: Grid,
+    space: Space,
     positions: ArrayLike,
     sensors: Sequence[Sensor],
     phi: ArrayLike,
@@ -507,12 +358,12 @@ def centroids(
     centroid : ndarray of shape (n_agents, n_dims)
         ``p_i`` itself for an agent whose cell is empty or has zero mass.
     """
-    res = voronoi_pass(grid, positions, sensors, phi, backend=backend)
+    res = voronoi_pass(space, positions, sensors, phi, backend=backend)
     return res.mass, res.centroids
 
 
 def objective(
-    grid: Grid,
+    space: Space,
     positions: ArrayLike,
     sensors: Sequence[Sensor],
     phi: ArrayLike,
@@ -520,11 +371,11 @@ def objective(
     backend: Backend = "numba",
 ) -> float:
     """The objective ``H = sum over assigned cells of phi * f_best * cell_volume``."""
-    return voronoi_pass(grid, positions, sensors, phi, backend=backend).objective
+    return voronoi_pass(space, positions, sensors, phi, backend=backend).objective
 
 
 def gradient(
-    grid: Grid,
+    space: Space,
     positions: ArrayLike,
     sensors: Sequence[Sensor],
     phi: ArrayLike,
@@ -532,11 +383,11 @@ def gradient(
     backend: Backend = "numba",
 ) -> NDArray[np.float64]:
     """Exact gradient of :func:`objective`, ``2 M_i (C_i - p_i)``, shape (n_agents, n_dims)."""
-    return voronoi_pass(grid, positions, sensors, phi, backend=backend).gradient
+    return voronoi_pass(space, positions, sensors, phi, backend=backend).gradient
 
 
 def search(
-    grid: Grid,
+    space: Space,
     positions: ArrayLike,
     sensors: Sequence[Sensor],
     phi: ArrayLike,
@@ -550,4 +401,4 @@ def search(
     ndarray of shape ``grid.shape``
         The new density (the input is not modified).
     """
-    return voronoi_pass(grid, positions, sensors, phi, search=True, backend=backend).phi
+    return voronoi_pass(space, positions, sensors, phi, search=True, backend=backend).phi

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import time
 from pathlib import Path
 from typing import Annotated
@@ -10,7 +9,7 @@ from typing import Annotated
 import typer
 from rich.console import Console
 
-from .scenario import ScenarioError, load_scenario
+from ..scenarios._scenario import ScenarioError, load_scenario
 
 app = typer.Typer(
     name="gvsearch",
@@ -82,32 +81,6 @@ class ProgressBar:
             self.bar.stop()
 
 
-def checkpoint_dir(out: Path) -> Path:
-    """Where a run writing into ``out`` keeps its checkpoint until it finishes."""
-    return out.with_name(out.name + ".checkpoint")
-
-
-class _StopFlag:
-    """SIGINT asks the loop to stop after the current step, with the state consistent."""
-
-    def __init__(self) -> None:
-        self.requested = False
-
-    def __enter__(self) -> _StopFlag:
-        import signal
-
-        self._old = signal.signal(signal.SIGINT, self._handle)
-        return self
-
-    def _handle(self, signum, frame) -> None:
-        self.requested = True
-
-    def __exit__(self, *exc) -> None:
-        import signal
-
-        signal.signal(signal.SIGINT, self._old)
-
-
 @app.command()
 def run(
     scenario: Annotated[
@@ -140,72 +113,68 @@ def run(
     OUT.checkpoint/, as --checkpoint-every N does every N steps; `gvsearch run
     --resume OUT` continues from it and gives the same results as an uninterrupted run.
     """
-    import shutil
-
-    from .outputs import write_run
+    from ..runs._runner import RunInterrupted
+    from ..runs._runner import run as run_scenario
 
     _agg()
     if resume is not None:
         out = resume
-        ckpt = checkpoint_dir(out)
-        if not (ckpt / "state.npz").is_file():
-            _fail(f"no checkpoint to resume in {ckpt}", code=2)
-        scenario = ckpt / "scenario.toml"
     elif scenario is None or out is None:
         _fail("give SCENARIO and --out DIR, or --resume DIR", code=2)
-    ckpt = checkpoint_dir(out)
+    if scenario is not None and scenario.is_dir():
+        _fail(f"{scenario} is a directory; give a scenario TOML file", code=2)
+    bar: ProgressBar | None = None
+    # The first pass compiles the kernel on a machine's first run (cached after).
+    status = (
+        None if quiet else err.status("preparing (the first run on a machine compiles the kernel)")
+    )
+
+    def start(sim) -> None:
+        nonlocal bar
+        if status is not None:
+            status.stop()
+        bar = ProgressBar(max(1, sim.n_steps_max), quiet=quiet)
+
+    def progress(p) -> None:
+        assert bar is not None
+        bar.update(
+            p.time / p.max_time * bar.total if p.max_time else bar.total,
+            f"searches {p.n_searches}  mean φ {p.mean_uncertainty:.4f}",
+        )
+
     try:
-        sc = load_scenario(scenario)
+        if status is not None:
+            status.start()
+        result = run_scenario(
+            scenario,
+            out=out,
+            overwrite=overwrite,
+            figures=None if figures else False,
+            checkpoint_every=checkpoint_every,
+            resume=resume is not None,
+            progress=progress,
+            on_start=start,
+        )
     except ScenarioError as exc:
         _fail(f"{scenario}:\n{exc}", code=2)
-    if out.exists() and any(out.iterdir()) and not overwrite:
-        _fail(f"{out} exists and is not empty; pass --overwrite to replace it")
-    try:
-        # The first pass compiles the kernel on a machine's first run (cached after).
-        with (
-            err.status("preparing (the first run on a machine compiles the kernel)")
-            if (not quiet)
-            else contextlib.nullcontext()
-        ):
-            sim = sc.simulation()
-            if resume is not None:
-                sim.restore(ckpt / "state.npz")
+    except FileExistsError as exc:
+        _fail(f"{exc.args[0].replace('pass overwrite', 'pass --overwrite')}")
+    except RunInterrupted as exc:
+        if bar is not None:
+            bar.close()
+        extra = f" --checkpoint-every {checkpoint_every}" if checkpoint_every else ""
+        _fail(f"{exc}. Resume with: gvsearch run --resume {exc.out}{extra}", code=130)
+    except FileNotFoundError as exc:
+        _fail(str(exc), code=2)
+    except KeyboardInterrupt:
+        _fail(f"interrupted while writing {out}; nothing was written", code=130)
     except ValueError as exc:
         _fail(str(exc))
-    steps = max(1, sim.n_steps_max)
-    bar = ProgressBar(steps, quiet=quiet)
-
-    def save_checkpoint() -> None:
-        from ._io import atomic_text
-
-        ckpt.mkdir(parents=True, exist_ok=True)
-        if not (ckpt / "scenario.toml").exists():
-            atomic_text(ckpt / "scenario.toml", sc.to_toml())
-        sim.save_checkpoint(ckpt / "state.npz")
-
-    with _StopFlag() as stop:
-        while not sim.done:
-            sim.step()
-            p = sim.progress()
-            bar.update(sim.steps, f"searches {p.n_searches}  mean φ {p.mean_uncertainty:.4f}")
-            if checkpoint_every and sim.steps % checkpoint_every == 0 and not sim.done:
-                save_checkpoint()
-            if stop.requested and not sim.done:
-                save_checkpoint()
-                bar.close()
-                _fail(
-                    f"interrupted at t = {sim.time:g}; checkpoint kept in {ckpt}/. "
-                    f"Resume with: gvsearch run --resume {out}",
-                    code=130,
-                )
-    bar.close()
-    result = sim.result()
-    try:
-        write_run(result, sc, out, figures=figures and sc.output.figures, overwrite=overwrite)
-    except KeyboardInterrupt:
-        where = f"; the checkpoint in {ckpt}/ is kept" if ckpt.exists() else ""
-        _fail(f"interrupted while writing {out}; nothing was written{where}", code=130)
-    shutil.rmtree(ckpt, ignore_errors=True)
+    finally:
+        if status is not None:
+            status.stop()
+        if bar is not None:
+            bar.close()
     s = result.summary()
     if not quiet:
         reached = (
@@ -244,8 +213,8 @@ def plot(
     result_dir: Annotated[Path, typer.Argument(help="A folder written by `gvsearch run`.")],
 ) -> None:
     """(Re)draw the figures of a saved run into its folder."""
-    from .outputs import write_figures
-    from .result import SearchResult
+    from ..results._result import SearchResult
+    from ..runs._outputs import write_figures
 
     _agg()
     nc = result_dir / "result.nc"
@@ -270,8 +239,8 @@ def animate(
 
     GIF through Pillow; MP4 through the ffmpeg that imageio-ffmpeg bundles.
     """
-    from .plot import animate as render
-    from .result import SearchResult
+    from ..figures._plot import animate as render
+    from ..results._result import SearchResult
 
     _agg()
     if fmt not in ("gif", "mp4"):
@@ -312,7 +281,7 @@ def reproduce(
     DIR is replaced as a whole once everything is written. Exits 1 if any claim does
     not hold.
     """
-    from .reproduce import reproduce as run_all
+    from ..paper._reproduce import reproduce as run_all
 
     _agg()
     say = None if quiet else lambda m: err.print(f"  {m}")
@@ -342,8 +311,8 @@ def sweep(
 
     Exits with the number of failed runs (0 when all succeeded).
     """
-    from .sweep import SweepError
-    from .sweep import sweep as run_sweep
+    from ..studies._sweep import SweepError
+    from ..studies._sweep import sweep as run_sweep
 
     _agg()
     bar = ProgressBar(1, quiet=quiet, label="runs")
@@ -380,7 +349,7 @@ def bench(
 ) -> None:
     """Time the partition kernel against the numpy reference and scikit-learn's Lloyd
     step (install the `bench` extra for it), and print a table of medians and ratios."""
-    from .bench import TABLE_HEADER, machine, run_benchmarks
+    from ..bench._bench import TABLE_HEADER, machine, run_benchmarks
 
     for key, value in machine().items():
         typer.echo(f"{key}: {value}")

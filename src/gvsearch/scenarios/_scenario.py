@@ -32,12 +32,13 @@ from pydantic import (
     model_validator,
 )
 
-from .control import ConstantSpeed, ControlLaw, Proportional, Saturated
-from .grid import Grid
-from .result import SearchResult
-from .sensors import GaussianSensor, QuadraticSensor, Sensor
+from ..core._sensors import GaussianSensor, QuadraticSensor, Sensor
+from ..space._grid import Grid
+from ..strategies._control import ConstantSpeed, ControlLaw, Proportional, Saturated
+from ..strategies._options import SimulationOptions
+from ..strategies._simulation import Simulation
 
-__all__ = ["Scenario", "ScenarioError", "load_scenario", "run"]
+__all__ = ["Scenario", "ScenarioError", "from_dict", "load_scenario"]
 
 
 class ScenarioError(ValueError):
@@ -425,30 +426,30 @@ class Scenario(_Model):
             return ConstantSpeed(per_agent("speed"), c.slow_radius)  # type: ignore[arg-type]
         return Proportional(c.gain)
 
-    def simulate_kwargs(self) -> dict[str, Any]:
+    def options(self, **overrides: Any) -> SimulationOptions:
+        """The scenario's :class:`~gvsearch.SimulationOptions`; ``overrides`` replace fields."""
         s = self.strategy
-        return {
-            "strategy": s.name,
-            "control": self.control_law(),
-            "dt": s.dt,
-            "tolerance": s.tolerance,
-            "target": s.target,
-            "max_time": s.max_time,
-            "max_deploy_steps": s.max_deploy_steps,
-            "save_phi": self.output.save_phi,
-            "backend": self.backend,
-        }
+        opts = SimulationOptions(
+            strategy=s.name,
+            control=self.control_law(),
+            dt=s.dt,
+            tolerance=s.tolerance,
+            target=s.target,
+            max_time=s.max_time,
+            max_deploy_steps=s.max_deploy_steps,
+            save_phi=self.output.save_phi,
+            backend=self.backend,
+        )
+        return opts.replace(**overrides) if overrides else opts
 
-    def simulation(self, **options: Any):
-        """A :class:`gvsearch.Simulation` of this scenario (``options`` override it)."""
-        from .strategies import Simulation
-
+    def simulation(self, **overrides: Any) -> Simulation:
+        """A :class:`~gvsearch.Simulation` of this scenario (``overrides``: option fields)."""
         return Simulation(
             self.grid(),
-            self.sensors(),
             self.positions(),
+            self.sensors(),
             self.initial_density(),
-            **(self.simulate_kwargs() | options),
+            options=self.options(**overrides),
         )
 
     def resolved(self) -> Scenario:
@@ -601,8 +602,3 @@ def load_scenario(path: str | os.PathLike[str]) -> Scenario:
     scenario = from_dict(data, base_dir=p.parent)
     scenario.initial_density()  # a missing or malformed density file is a scenario error
     return scenario
-
-
-def run(scenario: Scenario, *, progress: Any = None, **options: Any) -> SearchResult:
-    """Simulate a scenario; ``options`` override :func:`gvsearch.simulate` arguments."""
-    return scenario.simulation(**options).run(progress=progress)

@@ -12,9 +12,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ._validate import check_number
+from .._validate import check_number
 
-__all__ = ["ConstantSpeed", "ControlLaw", "Proportional", "Saturated"]
+__all__ = ["ConstantSpeed", "ControlLaw", "Proportional", "Saturated", "control_from_dict"]
 
 
 def _positive_number(name: str, value: object) -> float:
@@ -49,6 +49,10 @@ class ControlLaw(ABC):
     def describe(self) -> dict[str, object]:
         """The law's name and parameters, for result files."""
         return {"law": type(self).__name__}
+
+    def speed_limit(self, n_agents: int) -> NDArray[np.float64] | None:
+        """Each agent's top speed under this law, shape (n_agents,); None if unbounded."""
+        return None
 
 
 @dataclass(frozen=True)
@@ -102,6 +106,9 @@ class Saturated(ControlLaw):
     def describe(self) -> dict[str, object]:
         return {"law": "saturated", "gain": self.gain, "max_speed": self.max_speed}
 
+    def speed_limit(self, n_agents: int) -> NDArray[np.float64]:
+        return _broadcast("max_speed", self.max_speed, n_agents)
+
 
 @dataclass(frozen=True)
 class ConstantSpeed(ControlLaw):
@@ -137,3 +144,22 @@ class ConstantSpeed(ControlLaw):
 
     def describe(self) -> dict[str, object]:
         return {"law": "constant_speed", "speed": self.speed, "slow_radius": self.slow_radius}
+
+    def speed_limit(self, n_agents: int) -> NDArray[np.float64]:
+        return _broadcast("speed", self.speed, n_agents)
+
+
+_LAWS: dict[str, type[ControlLaw]] = {
+    "proportional": Proportional,
+    "saturated": Saturated,
+    "constant_speed": ConstantSpeed,
+}
+
+
+def control_from_dict(data: dict[str, object]) -> ControlLaw:
+    """Inverse of :meth:`ControlLaw.describe` for the built-in laws."""
+    params = dict(data)
+    law = params.pop("law", None)
+    if law not in _LAWS:
+        raise ValueError(f"control law must be one of {sorted(_LAWS)}, got {law!r}")
+    return _LAWS[str(law)](**params)  # type: ignore[arg-type]

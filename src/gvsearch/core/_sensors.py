@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ._validate import check_number
+from .._validate import check_number
 
 __all__ = ["CustomSensor", "GaussianSensor", "QuadraticSensor", "Sensor"]
 

@@ -19,9 +19,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .grid import Grid
-from .partition import Team, Workspace, evaluate
-from .sensors import GaussianSensor, QuadraticSensor
+from ..core._partition import Team, Workspace, evaluate
+from ..core._sensors import GaussianSensor, QuadraticSensor
+from ..space._domain import Box
+from ..space._grid import Grid
 
 __all__ = ["BenchRow", "machine", "run_benchmarks"]
 
@@ -86,7 +87,7 @@ def _gaussian_team(rng, n: int, side: float) -> list[GaussianSensor]:
 
 def _pass(grid, pos, team, phi, *, backend="numba", search=False):
     t, ws = Team(team), Workspace(grid)
-    return lambda: evaluate(grid, pos, t, phi, search=search, backend=backend, workspace=ws)
+    return lambda: evaluate(Box(grid), pos, t, phi, search=search, backend=backend, workspace=ws)
 
 
 def bench_large_2d(repeat: int, *, n_agents=1000, cells=1024) -> BenchRow:
@@ -128,7 +129,7 @@ def bench_lloyd(repeat: int, *, n_centres=1000, cells=1024) -> BenchRow:
         )
 
     ref = _median_ms(lloyd, max(1, repeat // 5), warmup_s=0.0)
-    ours = evaluate(grid, pos, Team(team), phi, search=False, backend="numba").centroids
+    ours = evaluate(Box(grid), pos, Team(team), phi, search=False, backend="numba").centroids
     diff = float(np.abs(lloyd().cluster_centers_ - ours).max())
     return BenchRow(
         f"Case 4 Lloyd step, {n_centres} centres, {cells**2} points (max |Δ| {diff:.1e})",
@@ -154,7 +155,7 @@ def bench_3d(repeat: int, *, n_agents=200, cells=128) -> BenchRow:
 
 
 def bench_hcds_step(repeat: int) -> BenchRow:
-    from .control import Proportional
+    from ..strategies._control import Proportional
 
     grid = Grid.square(10.0, 200)
     alphas = (0.6, 0.08, 0.05, 0.2, 0.3)
@@ -164,20 +165,24 @@ def bench_hcds_step(repeat: int) -> BenchRow:
     law = Proportional(0.5)
     state = {
         "pos": pos,
-        "res": evaluate(grid, pos, t, grid.uniform(), search=False, backend="numba", workspace=ws),
+        "res": evaluate(
+            Box(grid), pos, t, grid.uniform(), search=False, backend="numba", workspace=ws
+        ),
     }
 
     def step():
         res = state["res"]
         p = grid.clip(state["pos"] + law.velocity(state["pos"], res.centroids))
         state["pos"] = p
-        state["res"] = evaluate(grid, p, t, res.phi, search=True, backend="numba", workspace=ws)
+        state["res"] = evaluate(
+            Box(grid), p, t, res.phi, search=True, backend="numba", workspace=ws
+        )
 
     fast = _median_ms(step, repeat * 10)
     ref_t = Team(team)
 
     def ref_step():
-        evaluate(grid, state["pos"], ref_t, state["res"].phi, search=True, backend="numpy")
+        evaluate(Box(grid), state["pos"], ref_t, state["res"].phi, search=True, backend="numpy")
 
     ref = _median_ms(ref_step, repeat)
     return BenchRow(

@@ -1,0 +1,98 @@
+"""The registry of pass backends.
+
+A backend computes one pass: for every cell the winning agent and its node function
+value, for every agent the sums behind its generalized mass and centroid, the
+objective's sum and, when asked, the searched density. All backends return a
+:class:`PassOutput` and must give identical labels; ``"numpy"`` is the reference.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ._team import Team
+
+__all__ = ["BACKENDS", "BackendWarning", "PassOutput", "available_backends", "resolve_backend"]
+
+
+class PassOutput(NamedTuple):
+    """What a backend returns (sums before multiplying by the cell volume)."""
+
+    labels: NDArray[np.int32]
+    value: NDArray[np.float64]
+    phi: NDArray[np.float64] | None
+    s0: NDArray[np.float64]
+    s1: NDArray[np.float64]
+    h_sum: float
+
+
+class BackendWarning(UserWarning):
+    """A pass ran on another backend than the one asked for."""
+
+
+def _numpy(*args: Any) -> PassOutput:
+    from ._reference import numpy_pass
+
+    return PassOutput(*numpy_pass(*args))
+
+
+def _numba(*args: Any) -> PassOutput:
+    from ._numba_backend import numba_pass
+
+    return PassOutput(*numba_pass(*args))
+
+
+#: Backend name -> pass function ``(grid, pos, team, phi, mask, do_search, workspace)``.
+BACKENDS: dict[str, Callable[..., PassOutput]] = {"numba": _numba, "numpy": _numpy}
+
+_numba_ok: bool | None = None
+_warned: set[str] = set()
+
+
+def _numba_importable() -> bool:
+    global _numba_ok
+    if _numba_ok is None:
+        try:
+            import numba  # noqa: F401
+        except ImportError:
+            _numba_ok = False
+        else:
+            _numba_ok = True
+    return _numba_ok
+
+
+def available_backends() -> list[str]:
+    """Names of the backends that can run here."""
+    return [b for b in BACKENDS if b != "numba" or _numba_importable()]
+
+
+def check_backend(backend: str) -> str:
+    """Validate a backend name (raises ValueError naming it)."""
+    if backend not in BACKENDS:
+        names = " or ".join(repr(b) for b in BACKENDS)
+        raise ValueError(f"backend must be {names}, got {backend!r}")
+    return backend
+
+
+def _fall_back(reason: str) -> str:
+    if reason not in _warned:  # once per process and reason: a loop would flood
+        _warned.add(reason)
+        warnings.warn(f"{reason}; using the numpy reference", BackendWarning, stacklevel=4)
+    return "numpy"
+
+
+def resolve_backend(backend: str, team: Team) -> Callable[..., PassOutput]:
+    """The pass function for ``backend`` and this team, warning when it falls back."""
+    name = check_backend(backend)
+    if name == "numba":
+        if not _numba_importable():
+            name = _fall_back("numba is not installed")
+        elif team.compiled is None:
+            # The compiled kernel knows only the built-in sensor families.
+            name = _fall_back("the team has sensors the numba kernel does not know")
+    return BACKENDS[name]

@@ -1,0 +1,84 @@
+"""The numpy reference pass: readable, one agent at a time, vectorized over cell chunks.
+
+The compiled kernel must give identical labels; the test suite holds the two together.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..space._grid import Grid
+from . import config
+from ._team import OUTSIDE, UNREACHED, Team
+
+__all__ = ["numpy_pass"]
+
+
+def numpy_pass(
+    grid: Grid,
+    pos: NDArray[np.float64],
+    team: Team,
+    phi: NDArray[np.float64] | None,
+    mask: NDArray[np.bool_] | None,
+    do_search: bool,
+    ws: object = None,
+):
+    """Reference pass: loops over agents, vectorized over chunks of cells.
+
+    ``ws`` is accepted for the backend interface and unused: the reference allocates.
+    """
+    log_space = team.log_space
+    n, d = pos.shape
+    axes = grid.axes
+    labels = np.full(grid.n_cells, OUTSIDE, dtype=np.int32)
+    value = np.zeros(grid.n_cells)
+    phi_flat = None if phi is None else phi.ravel()
+    phi_out = None if phi is None else phi_flat.copy()
+    inside = None if mask is None else mask.ravel()
+    s0 = np.zeros(n)
+    s1 = np.zeros((n, d))
+    h_sum = 0.0
+    for start in range(0, grid.n_cells, config.REFERENCE_CHUNK):
+        idx = np.arange(start, min(start + config.REFERENCE_CHUNK, grid.n_cells))
+        if inside is not None:
+            idx = idx[inside[idx]]
+        q = np.stack([axes[k][i] for k, i in enumerate(np.unravel_index(idx, grid.shape))], 1)
+        best = np.full(idx.size, -np.inf)
+        win = np.full(idx.size, UNREACHED, dtype=np.int32)
+        for i, s in enumerate(team):
+            r2 = _squared_distance(q, pos[i])
+            sc = s.log_node(r2) if log_space else s.node(r2)
+            if s.radius is not None:
+                sc = np.where(r2 <= s.radius**2, sc, -np.inf)
+            better = sc > best
+            best[better] = sc[better]
+            win[better] = i
+        labels[idx] = win
+        for i in np.unique(win[win >= 0]):
+            sel = np.flatnonzero(win == i)
+            r2 = _squared_distance(q[sel], pos[i])
+            f = team[i].node(r2)
+            value[idx[sel]] = f
+            if phi is None:
+                continue
+            rho = phi_flat[idx[sel]]
+            removed = rho * f
+            h_sum += float(np.sum(removed))
+            if do_search:
+                rho = rho - removed
+                phi_out[idx[sel]] = rho
+            w = -rho * team[i].dnode_dr2(r2)
+            s0[i] += np.sum(w)
+            s1[i] += w @ (q[sel] - pos[i])
+    phi_used = phi_out.reshape(grid.shape) if do_search else phi
+    return labels.reshape(grid.shape), value.reshape(grid.shape), phi_used, s0, s1, h_sum
+
+
+def _squared_distance(q: NDArray[np.float64], p: NDArray[np.float64]) -> NDArray[np.float64]:
+    # Same operation order as the compiled kernel, so both give bit-identical r^2.
+    r2 = np.zeros(q.shape[0])
+    for k in range(q.shape[1]):
+        dk = q[:, k] - p[k]
+        r2 += dk * dk
+    return r2

@@ -1,0 +1,75 @@
+"""A team's sensors encoded once for the passes, and buffers reused between passes."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..space._grid import Grid
+from ._sensors import Sensor
+
+__all__ = ["Team", "Workspace", "check_can_search"]
+
+#: Label of a cell of the search space that no sensor reaches.
+UNREACHED = -1
+#: Label of a grid cell outside the search space (a hole, or outside a polygon area).
+OUTSIDE = -2
+
+
+def check_can_search(team: Sequence[Sensor]) -> None:
+    """Raise ValueError naming the sensors whose node function is no detection probability."""
+    cannot = [i for i, s in enumerate(team) if not s.can_search]
+    if cannot:
+        raise ValueError(
+            f"sensors {cannot} cannot search: their node function is not a detection "
+            "probability (QuadraticSensor only deploys)"
+        )
+
+
+class Team:
+    """A team's sensors with what the passes need precomputed once.
+
+    ``simulate`` builds one and reuses it every time step; the public functions build
+    one per call.
+    """
+
+    def __init__(self, sensors: Sequence[Sensor]) -> None:
+        self.sensors = tuple(sensors)
+        # Compare log f when every sensor has one: exact where f underflows.
+        self.log_space = all(s.log_node(np.zeros(1)) is not None for s in self.sensors)
+        params = [s._kernel_params() for s in self.sensors]
+        self.compiled = None
+        if all(p is not None for p in params):
+            self.compiled = (
+                np.array([p[0] for p in params], dtype=np.int64),
+                np.array([p[1] for p in params], dtype=np.float64),
+                np.array([p[2] for p in params], dtype=np.float64),
+                np.array([np.inf if s.radius is None else s.radius**2 for s in self.sensors]),
+            )
+
+    def __len__(self) -> int:
+        return len(self.sensors)
+
+    def __getitem__(self, i: int) -> Sensor:
+        return self.sensors[i]
+
+
+class Workspace:
+    """Output buffers reused across passes on one grid (saves allocation and page faults).
+
+    A pass run with a workspace returns arrays that the next pass overwrites; the
+    density of a search alternates between two buffers so that input and output differ.
+    """
+
+    def __init__(self, grid: Grid) -> None:
+        self.labels = np.empty(grid.shape, dtype=np.int32)
+        self.value = np.empty(grid.shape)
+        self._phi: list[NDArray[np.float64]] = []
+        self._shape = grid.shape
+
+    def phi_out(self, phi_in: NDArray[np.float64]) -> NDArray[np.float64]:
+        if not self._phi:
+            self._phi = [np.empty(self._shape), np.empty(self._shape)]
+        return self._phi[1] if phi_in is self._phi[0] else self._phi[0]

@@ -1,0 +1,195 @@
+"""The library runner: a scenario to a result, with an output folder, checkpoints, resume.
+
+The command line's ``gvsearch run`` is a thin layer over :func:`run`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+from collections.abc import Callable
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+from .._io import atomic_text
+from ..results._result import SearchResult
+from ..scenarios._scenario import Scenario, load_scenario
+from ..strategies._simulation import Progress, Simulation
+
+__all__ = ["RunInterrupted", "checkpoint_dir", "run"]
+
+
+class RunInterrupted(Exception):
+    """SIGINT stopped a run after a whole time step; its checkpoint is kept.
+
+    Attributes
+    ----------
+    time : float
+        Simulated time reached.
+    checkpoint : Path
+        The folder holding the checkpoint; ``run(None, out=..., resume=True)`` continues.
+    """
+
+    def __init__(self, time: float, checkpoint: Path, out: Path) -> None:
+        super().__init__(f"interrupted at t = {time:g}; checkpoint kept in {checkpoint}/")
+        self.time = time
+        self.checkpoint = checkpoint
+        self.out = out
+
+
+def checkpoint_dir(out: str | os.PathLike[str]) -> Path:
+    """Where a run writing into ``out`` keeps its checkpoint until it finishes."""
+    out = Path(out)
+    return out.with_name(out.name + ".checkpoint")
+
+
+class _StopFlag:
+    """SIGINT asks the loop to stop after the current step, with the state consistent."""
+
+    def __init__(self, enabled: bool) -> None:
+        self.enabled = enabled
+        self.requested = False
+        self._old: Any = None
+
+    def __enter__(self) -> _StopFlag:
+        # Signal handlers can only be set in the main thread; elsewhere Ctrl-C is not ours.
+        import threading
+
+        if self.enabled and threading.current_thread() is threading.main_thread():
+            self._old = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def _handle(self, signum: int, frame: FrameType | None) -> None:
+        self.requested = True
+
+    def __exit__(self, *exc: object) -> None:
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+
+
+def _load(scenario: Scenario | str | os.PathLike[str]) -> Scenario:
+    return scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+
+
+def run(
+    scenario: Scenario | str | os.PathLike[str] | None,
+    *,
+    out: str | os.PathLike[str] | None = None,
+    overwrite: bool = False,
+    figures: bool | None = None,
+    checkpoint_every: int | None = None,
+    resume: bool = False,
+    progress: Callable[[Progress], None] | None = None,
+    on_start: Callable[[Simulation], None] | None = None,
+    **overrides: Any,
+) -> SearchResult:
+    """Run a scenario; with ``out``, write its run folder, checkpoints and resume.
+
+    Parameters
+    ----------
+    scenario : Scenario, path, or None
+        The scenario (a loaded one or a TOML file). None with ``resume=True``: the one
+        saved with the checkpoint of ``out``.
+    out : path, optional
+        Folder to write the results into (summary, tables, netCDF record, resolved
+        scenario, figures), atomically. Without it nothing is written.
+    overwrite : bool, default False
+        Replace ``out`` if it already holds files.
+    figures : bool, optional
+        Write the PNG figures (default: the scenario's ``output.figures``).
+    checkpoint_every : int, optional
+        Write a checkpoint to ``OUT.checkpoint/`` every this many time steps. On SIGINT
+        a checkpoint is written too and :class:`RunInterrupted` raised.
+    resume : bool, default False
+        Continue the interrupted run whose output folder is ``out``, with the options
+        it started with (``checkpoint_every`` and ``figures`` included, unless given).
+    progress : callable, optional
+        Called with a :class:`~gvsearch.Progress` after every time instant.
+    on_start : callable, optional
+        Called with the :class:`~gvsearch.Simulation` once it is built (and restored).
+    **overrides
+        Fields of :class:`~gvsearch.SimulationOptions` that replace the scenario's.
+
+    Returns
+    -------
+    SearchResult
+
+    Raises
+    ------
+    ScenarioError
+        If the scenario is invalid (naming the key and value).
+    ValueError
+        On an unusable checkpoint or option.
+    FileExistsError
+        If ``out`` holds files and ``overwrite`` is False.
+    FileNotFoundError
+        With ``resume=True``, if ``out`` has no checkpoint.
+    RunInterrupted
+        On SIGINT while writing to ``out``.
+    """
+    ckpt = None if out is None else checkpoint_dir(out)
+    if resume:
+        if out is None or ckpt is None:
+            raise ValueError("resume=True needs out, the folder of the interrupted run")
+        if not (ckpt / "state.npz").is_file():
+            raise FileNotFoundError(f"no checkpoint to resume in {ckpt}")
+        saved = (
+            json.loads((ckpt / "run.json").read_text()) if (ckpt / "run.json").is_file() else {}
+        )
+        checkpoint_every = checkpoint_every or saved.get("checkpoint_every")
+        figures = saved.get("figures") if figures is None else figures
+        overrides = {**saved.get("overrides", {}), **overrides}
+        sc = _load(ckpt / "scenario.toml" if scenario is None else scenario)
+    else:
+        if scenario is None:
+            raise ValueError("give a scenario, or resume=True with out")
+        sc = _load(scenario)
+    if checkpoint_every is not None and (
+        isinstance(checkpoint_every, bool)
+        or int(checkpoint_every) != checkpoint_every
+        or checkpoint_every < 1
+    ):
+        raise ValueError(f"checkpoint_every must be a positive integer, got {checkpoint_every!r}")
+    if out is not None and not overwrite:
+        p = Path(out)
+        if p.exists() and (not p.is_dir() or any(p.iterdir())):
+            raise FileExistsError(f"{out} exists and is not empty; pass overwrite to replace it")
+    want_figures = sc.output.figures if figures is None else figures
+    sim = sc.simulation(**overrides)
+    if resume and ckpt is not None:
+        sim.restore(ckpt / "state.npz")
+    if on_start is not None:
+        on_start(sim)
+
+    def save_checkpoint() -> None:
+        assert ckpt is not None
+        ckpt.mkdir(parents=True, exist_ok=True)
+        if not (ckpt / "scenario.toml").exists():
+            atomic_text(ckpt / "scenario.toml", sc.to_toml())
+            plan = {"checkpoint_every": checkpoint_every, "figures": want_figures}
+            atomic_text(ckpt / "run.json", json.dumps({**plan, "overrides": overrides}))
+        sim.save_checkpoint(ckpt / "state.npz")
+
+    with _StopFlag(out is not None) as stop:
+        while not sim.done:
+            sim.step()
+            if progress is not None:
+                progress(sim.progress())
+            if ckpt is None or sim.done:
+                continue
+            if checkpoint_every and sim.steps % checkpoint_every == 0:
+                save_checkpoint()
+            if stop.requested:
+                save_checkpoint()
+                raise RunInterrupted(sim.time, ckpt, Path(out))  # type: ignore[arg-type]
+    result = sim.result()
+    if out is not None:
+        from ._outputs import write_run
+
+        write_run(result, sc, out, figures=want_figures, overwrite=overwrite)
+        if ckpt is not None:
+            shutil.rmtree(ckpt, ignore_errors=True)
+    return result

@@ -1,0 +1,21 @@
+"""Moving and searching: control laws, the strategies HSDS and HCDS, the simulation loop."""
+
+from ._control import ConstantSpeed, ControlLaw, Proportional, Saturated
+from ._options import SimulationOptions
+from ._simulation import Progress, Simulation, simulate
+from ._strategy import HCDS, HSDS, STRATEGIES, Strategy
+
+__all__ = [
+    "HCDS",
+    "HSDS",
+    "STRATEGIES",
+    "ConstantSpeed",
+    "ControlLaw",
+    "Progress",
+    "Proportional",
+    "Saturated",
+    "Simulation",
+    "SimulationOptions",
+    "Strategy",
+    "simulate",
+]

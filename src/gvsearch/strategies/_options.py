@@ -1,0 +1,122 @@
+"""One typed options object for a simulation: validated once, serialized once."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+from .._validate import check_number
+from ..core._backends import check_backend
+from ._control import ControlLaw, Proportional, control_from_dict
+from ._strategy import Strategy, make_strategy, strategy_from_dict
+
+__all__ = ["SAVE_PHI", "SavePhi", "SimulationOptions"]
+
+SavePhi = Literal["none", "searches", "all"]
+#: Which density snapshots a run keeps besides the initial one.
+SAVE_PHI: tuple[str, ...] = ("none", "searches", "all")
+
+
+@dataclass(frozen=True)
+class SimulationOptions:
+    """Everything that decides how a simulation runs, besides its team and density.
+
+    :class:`~gvsearch.Simulation`, :func:`~gvsearch.simulate`, scenario files,
+    checkpoints and :attr:`SearchResult.settings` all use this one object (the last two
+    through :meth:`to_dict` / :meth:`from_dict`).
+
+    Parameters
+    ----------
+    strategy : Strategy or str, default "hcds"
+        A strategy object, or the name of a registered one (``"hsds"``, ``"hcds"``).
+    control : ControlLaw, default ``Proportional(0.5)``
+    dt : float, default 1.0
+        Time step of the discrete dynamics ``p <- p + dt u``.
+    tolerance : float, default 0.01
+        HSDS searches once every agent is this close to its centroid.
+    target : float, default 0.05
+        Stop once the mean uncertainty is at most this.
+    max_time : float, default 500
+        Stop once time reaches this.
+    max_deploy_steps : int, optional
+        HSDS searches after this many deploy steps even if not converged.
+    save_phi : {"searches", "all", "none"}, default "searches"
+        Which densities to keep as snapshots (float32) besides the initial one.
+    backend : {"numba", "numpy"}, default "numba"
+
+    Raises
+    ------
+    ValueError
+        Naming the option and the value, for any invalid one.
+    """
+
+    strategy: Strategy | str = "hcds"
+    control: ControlLaw = field(default_factory=lambda: Proportional(0.5))
+    dt: float = 1.0
+    tolerance: float = 0.01
+    target: float = 0.05
+    max_time: float = 500.0
+    max_deploy_steps: int | None = None
+    save_phi: SavePhi = "searches"
+    backend: str = "numba"
+
+    def __post_init__(self) -> None:
+        put = object.__setattr__
+        put(self, "strategy", make_strategy(self.strategy))
+        if not isinstance(self.control, ControlLaw):
+            raise ValueError(f"control must be a ControlLaw, got {type(self.control).__name__}")
+        put(self, "dt", check_number("dt", self.dt, sign="positive"))
+        put(self, "tolerance", check_number("tolerance", self.tolerance, sign="non-negative"))
+        put(self, "target", check_number("target", self.target, sign="non-negative"))
+        put(self, "max_time", check_number("max_time", self.max_time, sign="non-negative"))
+        cap = self.max_deploy_steps
+        if cap is not None:
+            if isinstance(cap, bool) or not isinstance(cap, int | float) or cap != int(cap):
+                raise ValueError(f"max_deploy_steps must be a positive integer, got {cap!r}")
+            if cap < 1:
+                raise ValueError(f"max_deploy_steps must be a positive integer, got {cap!r}")
+            put(self, "max_deploy_steps", int(cap))
+        if self.save_phi not in SAVE_PHI:
+            raise ValueError(
+                f"save_phi must be 'none', 'searches' or 'all', got {self.save_phi!r}"
+            )
+        check_backend(self.backend)
+
+    @property
+    def n_steps_max(self) -> int:
+        """Number of time steps before ``max_time`` is reached."""
+        return math.floor(self.max_time / self.dt + 1e-9)
+
+    def replace(self, **changes: Any) -> SimulationOptions:
+        """A copy with some options changed (validated again)."""
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form, as stored in checkpoints and ``SearchResult.settings``."""
+        assert isinstance(self.strategy, Strategy)
+        return {
+            "strategy": self.strategy.describe(),
+            "control": self.control.describe(),
+            "dt": self.dt,
+            "tolerance": self.tolerance,
+            "target": self.target,
+            "max_time": self.max_time,
+            "max_deploy_steps": self.max_deploy_steps,
+            "save_phi": self.save_phi,
+            "backend": self.backend,
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> SimulationOptions:
+        """Inverse of :meth:`to_dict`."""
+        params = dict(data)
+        params["strategy"] = strategy_from_dict(params["strategy"])
+        params["control"] = control_from_dict(params["control"])
+        return cls(**params)
+
+    @property
+    def strategy_name(self) -> str:
+        assert isinstance(self.strategy, Strategy)
+        return self.strategy.name
