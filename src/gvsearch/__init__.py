@@ -30,7 +30,7 @@ from .core import (
 from .results import SearchResult
 from .runs import run
 from .scenarios import Scenario, ScenarioError, load_scenario
-from .space import Box, Domain, Grid
+from .space import Area, AreaError, Box, Domain, Grid
 from .strategies import (
     HCDS,
     HSDS,
@@ -51,6 +51,8 @@ __version__ = "0.2.0"
 __all__ = [
     "HCDS",
     "HSDS",
+    "Area",
+    "AreaError",
     "Box",
     "ConstantSpeed",
     "ControlLaw",

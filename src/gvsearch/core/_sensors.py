@@ -118,6 +118,24 @@ class GaussianSensor(Sensor):
         object.__setattr__(self, "alpha", alpha)
         object.__setattr__(self, "radius", _positive_radius(self.radius))
 
+    @classmethod
+    def from_range(
+        cls, *, k: float, half_range: float, radius: float | None = None
+    ) -> GaussianSensor:
+        """The sensor whose detection falls to ``k / 2`` at distance ``half_range``.
+
+        ``k exp(-alpha h^2) = k / 2`` gives ``alpha = ln 2 / h^2``: a sensor described
+        in field terms (metres) instead of a decay rate.
+
+        Examples
+        --------
+        >>> s = GaussianSensor.from_range(k=0.8, half_range=25.0)
+        >>> round(float(s.effectiveness(25.0)), 6)
+        0.4
+        """
+        h = check_number("half_range", half_range, sign="positive")
+        return cls(k, math.log(2.0) / (h * h), radius)
+
     def node(self, r2: NDArray[np.float64]) -> NDArray[np.float64]:
         return self.k * np.exp(-self.alpha * np.asarray(r2))
 

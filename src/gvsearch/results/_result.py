@@ -63,6 +63,9 @@ class SearchResult:
         ``SimulationOptions.from_dict(result.settings)`` gives the options object back.
     mask : ndarray of bool of shape ``grid.shape``, optional
         Cells of the search space when it is not the whole box (None: all cells).
+    geo : dict, optional
+        ``{"crs": str, "origin": [E0, N0]}`` for a geographic area: positions are
+        projected metres minus the origin (None: local coordinates).
     """
 
     grid: Grid
@@ -81,6 +84,7 @@ class SearchResult:
     phi_snapshots: NDArray[np.float32]
     settings: dict[str, Any] = field(default_factory=dict)
     mask: NDArray[np.bool_] | None = None
+    geo: dict[str, Any] | None = None
 
     # ------------------------------------------------------------------ metrics
 
@@ -157,6 +161,7 @@ class SearchResult:
             "searches_to_target": self.searches_to_target,
             "path_length": [float(x) for x in self.path_length],
             "n_inactive": self.n_inactive,
+            **({} if self.geo is None else {"geo": self.geo}),
         }
 
     # ------------------------------------------------------------------ figures
@@ -182,7 +187,10 @@ class SearchResult:
     # ------------------------------------------------------------------ tables
 
     def trajectory_table(self) -> dict[str, NDArray[Any]]:
-        """Columns ``time, agent, x, y[, z], searched``, one row per agent and instant."""
+        """Columns ``time, agent, x, y[, z], searched[, lon, lat]``, one row per agent and instant.
+
+        ``lon, lat`` (degrees, WGS 84) only for a geographic area (:attr:`geo`).
+        """
         n_t, n_a, d = self.positions.shape
         cols: dict[str, NDArray[Any]] = {
             "time": np.repeat(self.time, n_a),
@@ -191,6 +199,11 @@ class SearchResult:
         for k in range(d):
             cols[_AXES[k]] = self.positions[:, :, k].ravel()
         cols["searched"] = np.repeat(self.searched.astype(np.int8), n_a)
+        if self.geo is not None:
+            from ..space._area import local_to_lonlat
+
+            lonlat = local_to_lonlat(self.geo, self.positions[:, :, :2].reshape(-1, 2))
+            cols["lon"], cols["lat"] = lonlat[:, 0], lonlat[:, 1]
         return cols
 
     def uncertainty_table(self) -> dict[str, NDArray[Any]]:
@@ -252,6 +265,16 @@ class SearchResult:
             "settings": json.dumps(self.settings),
             "summary": json.dumps(self.summary()),
         }
+        if self.geo is not None:
+            from pyproj import CRS
+
+            attrs["geo"] = json.dumps(self.geo)
+            # CF grid mapping: x, y are projected metres minus the origin.
+            data["spatial_ref"] = ((), np.int8(0), {
+                "crs_wkt": CRS(self.geo["crs"]).to_wkt(),
+                "false_easting_origin": self.geo["origin"][0],
+                "false_northing_origin": self.geo["origin"][1],
+            })
         ds = xr.Dataset(data, coords=coords, attrs=attrs)
         ds["mean_uncertainty"].attrs["long_name"] = "mean uncertainty density over Q"
         ds["searched"].attrs["long_name"] = "1 where the agents searched at this instant"
@@ -280,6 +303,7 @@ class SearchResult:
             phi_snapshots=ds["phi_snapshots"].values.astype(np.float32),
             settings=json.loads(ds.attrs["settings"]),
             mask=ds["mask"].values.astype(bool) if "mask" in ds else None,
+            geo=json.loads(ds.attrs["geo"]) if "geo" in ds.attrs else None,
         )
 
     def save(self, path: str | os.PathLike[str]) -> Path:

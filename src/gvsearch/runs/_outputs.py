@@ -18,6 +18,7 @@ import numpy as np
 from .._io import atomic_directory, atomic_write
 from ..results._result import SearchResult
 from ..scenarios._scenario import Scenario
+from ._area_outputs import write_area
 
 __all__ = ["FIGURES", "write_figures", "write_run"]
 
@@ -96,6 +97,7 @@ def write_run(
         result.save(tmp / "result.nc")
         if scenario is not None:
             (tmp / "scenario.toml").write_text(scenario.to_toml())
+            write_area(tmp, scenario)
         if figures:
             write_figures(result, tmp)
     return Path(out)

@@ -28,15 +28,28 @@ from pydantic import (
     PrivateAttr,
     Tag,
     ValidationError,
+    ValidationInfo,
     field_validator,
     model_validator,
 )
 
 from ..core._sensors import GaussianSensor, QuadraticSensor, Sensor
+from ..space._domain import Domain
 from ..space._grid import Grid
 from ..strategies._control import ConstantSpeed, ControlLaw, Proportional, Saturated
 from ..strategies._options import SimulationOptions
 from ..strategies._simulation import Simulation
+from ._areas import (
+    AreaSpec,
+    RasterDensity,
+    RegionsDensity,
+    RingsDensity,
+    absolute_paths,
+    area_space,
+    check_area_agents,
+    density_field,
+    local_agents,
+)
 
 __all__ = ["Scenario", "ScenarioError", "from_dict", "load_scenario"]
 
@@ -196,21 +209,37 @@ class RandomMixtureDensity(_Model):
 
 
 Density = Annotated[
-    UniformDensity | MixtureDensity | FileDensity | RandomMixtureDensity,
+    UniformDensity
+    | MixtureDensity
+    | FileDensity
+    | RandomMixtureDensity
+    | RegionsDensity
+    | RingsDensity
+    | RasterDensity,
     Field(discriminator="kind"),
 ]
 
 
 class GaussianSpec(_Model):
-    """``beta = 1 - k exp(-alpha r^2)``, optional range ``radius``."""
+    """``beta = 1 - k exp(-alpha r^2)``, optional range ``radius``; ``half_range`` (the
+    distance where detection falls to k/2) instead of ``alpha``."""
 
     kind: Literal["gaussian"]
     k: Annotated[float, Field(gt=0.0, lt=1.0, allow_inf_nan=False)]
-    alpha: Annotated[float, Field(gt=0.0, le=1e100, allow_inf_nan=False)]
+    alpha: Annotated[float, Field(gt=0.0, le=1e100, allow_inf_nan=False)] | None = None
     radius: PositiveFloat | None = None
+    half_range: PositiveFloat | None = None
+
+    @model_validator(mode="after")
+    def _one_reach(self) -> GaussianSpec:
+        if (self.alpha is None) == (self.half_range is None):
+            raise ValueError("give exactly one of alpha and half_range")
+        return self
 
     def build(self) -> Sensor:
-        return GaussianSensor(self.k, self.alpha, self.radius)
+        if self.half_range is not None:
+            return GaussianSensor.from_range(k=self.k, half_range=self.half_range, radius=self.radius)
+        return GaussianSensor(self.k, self.alpha, self.radius)  # type: ignore[arg-type]
 
 
 class QuadraticSpec(_Model):
@@ -227,12 +256,20 @@ SensorSpec = Annotated[GaussianSpec | QuadraticSpec, Field(discriminator="kind")
 
 
 class AgentSpec(_Model):
-    """One agent: where it starts, its sensor, and its own speed limits."""
+    """One agent: where it starts (``position``, or ``lonlat`` in an area), its sensor,
+    and its own speed limits."""
 
-    position: list[Finite]
+    position: list[Finite] | None = None
+    lonlat: Range | None = None
     sensor: SensorSpec
     max_speed: PositiveFloat | None = None
     speed: PositiveFloat | None = None
+
+    @model_validator(mode="after")
+    def _one_place(self) -> AgentSpec:
+        if (self.position is None) == (self.lonlat is None):
+            raise ValueError("give exactly one of position and lonlat")
+        return self
 
 
 class AgentGenerator(_Model):
@@ -325,7 +362,8 @@ class Scenario(_Model):
 
     name: str | None = None
     description: str | None = None
-    domain: DomainSpec
+    domain: DomainSpec | None = None
+    area: AreaSpec | None = None
     density: Density = UniformDensity()
     agents: Agents
     strategy: StrategySpec
@@ -335,13 +373,18 @@ class Scenario(_Model):
     _base_dir: Path = PrivateAttr(default_factory=Path.cwd)
     # load_scenario builds the density to validate it; keep it for the run.
     _density: NDArray[np.float64] | None = PrivateAttr(default=None)
+    # The Box of [domain] or the Area of [area], built once (an area reads its file).
+    _space: Domain | None = PrivateAttr(default=None)
 
     @model_validator(mode="after")
-    def _consistent(self) -> Scenario:
-        grid = self.domain.grid()
+    def _consistent(self, info: ValidationInfo) -> Scenario:
+        if info.context and "base_dir" in info.context:
+            self._base_dir = info.context["base_dir"]
+        grid = self.grid()
         agents = self.agent_list()
         if not agents:
             raise ValueError("agents: at least one agent is needed")
+        check_area_agents(self, agents)
         for i, a in enumerate(agents):
             if len(a.position) != grid.ndim:
                 raise ValueError(
@@ -379,11 +422,17 @@ class Scenario(_Model):
     def agent_list(self) -> list[AgentSpec]:
         """The agents, generated ones drawn from their seed."""
         if isinstance(self.agents, AgentGenerator):
-            return self.agents.expand(self.domain.grid())
-        return list(self.agents)
+            return self.agents.expand(self.grid())
+        return local_agents(self.space(), list(self.agents))
+
+    def space(self) -> Domain:
+        """The search space: the Box of ``[domain]`` or the Area of ``[area]``."""
+        if self._space is None:
+            self._space = area_space(self)
+        return self._space
 
     def grid(self) -> Grid:
-        return self.domain.grid()
+        return self.space().grid
 
     def sensors(self) -> list[Sensor]:
         return [a.sensor.build() for a in self.agent_list()]
@@ -401,9 +450,10 @@ class Scenario(_Model):
         """
         if self._density is None:
             try:
-                field = self.density.field(self.grid(), self._base_dir)
+                field = density_field(self.density, self.space(), self._base_dir)
             except ValueError as exc:
                 key = "density.path" if isinstance(self.density, FileDensity) else "density"
+                key, exc = getattr(exc, "key", key), getattr(exc, "message", exc)
                 raise ScenarioError(f"{key}: {exc}") from None
             field.flags.writeable = False
             self._density = field
@@ -445,7 +495,7 @@ class Scenario(_Model):
     def simulation(self, **overrides: Any) -> Simulation:
         """A :class:`~gvsearch.Simulation` of this scenario (``overrides``: option fields)."""
         return Simulation(
-            self.grid(),
+            self.space(),
             self.positions(),
             self.sensors(),
             self.initial_density(),
@@ -459,6 +509,7 @@ class Scenario(_Model):
         if isinstance(self.density, FileDensity):
             p = Path(self.density.path)
             data["density"]["path"] = str(p if p.is_absolute() else (self._base_dir / p))
+        absolute_paths(data, self._base_dir)
         return from_dict(data, base_dir=self._base_dir)
 
     def to_toml(self) -> str:
@@ -534,6 +585,9 @@ _TAGS = {
     "gaussian_mixture",
     "file",
     "random_mixture",
+    "regions",
+    "rings",
+    "raster",
 }
 
 
@@ -568,11 +622,12 @@ def format_validation_error(exc: ValidationError) -> str:
 
 def from_dict(data: dict[str, Any], *, base_dir: str | os.PathLike[str] | None = None) -> Scenario:
     """Validate a scenario given as a dictionary (the parsed TOML)."""
+    base = Path.cwd() if base_dir is None else Path(base_dir).resolve()
     try:
-        scenario = Scenario.model_validate(data)
+        scenario = Scenario.model_validate(data, context={"base_dir": base})
     except ValidationError as exc:
         raise ScenarioError(format_validation_error(exc)) from None
-    scenario._base_dir = Path.cwd() if base_dir is None else Path(base_dir).resolve()
+    scenario._base_dir = base
     return scenario
 
 

@@ -73,14 +73,30 @@ class Domain(ABC):
     def project(self, points: ArrayLike) -> NDArray[np.float64]:
         """Each point of an ``(n, n_dims)`` array moved to the nearest free point."""
 
-    def move(self, start: ArrayLike, end: ArrayLike) -> NDArray[np.float64]:
+    def move(
+        self, start: ArrayLike, end: ArrayLike, *, toward: ArrayLike | None = None
+    ) -> NDArray[np.float64]:
         """Where agents that head from ``start`` straight toward ``end`` arrive.
 
         The default projects ``end`` onto the space, which is exact for a convex space
         (the segment from a free point to the projection stays free). Non-convex spaces
-        override it to follow free paths.
+        override it to follow free paths; ``toward`` (shape of ``start``, optional) are
+        the points the agents are heading for, which such a path leads to.
         """
         return self.project(end)
+
+    def targets(self, centroids: ArrayLike, labels: NDArray[np.integer]) -> NDArray[np.float64]:
+        """The points agents steer to, given their centroids and the partition's labels.
+
+        In a convex space a generalized centroid is always a free point, so the default
+        returns the centroids themselves; non-convex spaces move those that are not.
+        """
+        return np.asarray(centroids, dtype=np.float64)
+
+    @property
+    def geo(self) -> dict[str, object] | None:
+        """``{"crs", "origin"}`` when local coordinates are projected metres; else None."""
+        return None
 
     def describe(self) -> str:
         return repr(self)

@@ -197,6 +197,8 @@ class Simulation:
         self.records: dict[str, list[Any]] = {k: [] for k in _RECORDED}
         self.snap_time: list[float] = [0.0]
         self.snaps: list[NDArray[np.float32]] = [phi.astype(np.float32)]
+        self._targets_of: PassResult | None = None
+        self._targets = pos
         self.current = self._evaluate(search=False)
         self._record(searched=False, before=self.current)
         self.state = self.strategy.start(self)
@@ -214,6 +216,19 @@ class Simulation:
     def positions(self) -> NDArray[np.float64]:
         """Current positions, shape (n_agents, n_dims) (a view: do not modify)."""
         return self.pos
+
+    @property
+    def targets(self) -> NDArray[np.float64]:
+        """Where the team steers from the current pass, shape (n_agents, n_dims).
+
+        The generalized centroids, except where the domain says a centroid is not a
+        free point (:meth:`Domain.targets`); computed once per pass.
+        """
+        cur = self.current
+        if self._targets_of is not cur:
+            self._targets = self.domain.targets(cur.centroids, cur.partition.labels)
+            self._targets_of = cur
+        return self._targets
 
     @property
     def control(self) -> ControlLaw:
@@ -309,11 +324,14 @@ class Simulation:
         if self.steps >= self.n_steps_max:
             self.done = True
             return
+        toward = None
         if velocities is None:
             u = self.strategy.velocities(self, self.state)
+            toward = self.strategy.waypoints(self, self.state)
         else:
             u = self._check_velocities(velocities)
-        self.pos = np.ascontiguousarray(self.domain.move(self.pos, self.pos + self.options.dt * u))
+        end = self.pos + self.options.dt * u
+        self.pos = np.ascontiguousarray(self.domain.move(self.pos, end, toward=toward))
         self.steps += 1
         self.steps_since_search += 1
         if self.strategy.searches_on_arrival:
@@ -366,6 +384,7 @@ class Simulation:
         return SearchResult(
             grid=self.grid,
             mask=self.domain.mask,
+            geo=self.domain.geo,
             sensors=self.team.sensors,
             strategy=self.strategy.name,
             time=np.asarray(rec["time"], dtype=np.float64),

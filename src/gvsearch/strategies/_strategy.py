@@ -56,9 +56,20 @@ class Strategy(ABC):
     def velocities(self, sim: Simulation, state: State) -> NDArray[np.float64]:
         """Velocities of the team for the next step, shape (n_agents, n_dims).
 
-        The default is the simulation's control law toward the current centroids.
+        The default is the simulation's control law toward the current targets
+        (the generalized centroids, moved into the domain where they are not free).
         """
-        return sim.control.velocity(sim.positions, sim.current.centroids)
+        return sim.control.velocity(sim.positions, sim.targets)
+
+    def waypoints(self, sim: Simulation, state: State) -> NDArray[np.float64] | None:
+        """The points the team heads for this step, or None for "straight ahead".
+
+        A non-convex domain routes each agent along the shortest free path to its
+        waypoint, covering the distance its velocity gives. The default is
+        :attr:`Simulation.targets`, where :meth:`velocities` steers; a strategy that
+        steers elsewhere overrides both.
+        """
+        return sim.targets
 
     def ready_to_search(self, sim: Simulation, state: State) -> bool:
         """Whether to search now, after a pass without search (never, by default)."""
@@ -95,7 +106,7 @@ class HSDS(Strategy):
         cap = opts.max_deploy_steps
         if cap is not None and sim.steps_since_search >= cap:
             return True
-        err = np.linalg.norm(sim.positions - sim.current.centroids, axis=1)
+        err = np.linalg.norm(sim.positions - sim.targets, axis=1)
         return bool(np.all(err <= opts.tolerance))
 
 
