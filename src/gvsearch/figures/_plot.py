@@ -14,6 +14,7 @@ densities need a 2-D grid (slice the 3-D field yourself) and raise ValueError.
 
 from __future__ import annotations
 
+import math
 import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -30,6 +31,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..core._partition import partition
 from ..core._sensors import Sensor
+from ..core._team import OUTSIDE
 from ..space._grid import Grid
 
 if TYPE_CHECKING:  # results import figures (lazily), never the other way
@@ -90,15 +92,72 @@ def _need_2d(grid: Grid, what: str) -> None:
         )
 
 
-def _domain(ax: Axes, grid: Grid) -> None:
+def _domain(
+    ax: Axes,
+    grid: Grid,
+    mask: NDArray[np.bool_] | None = None,
+    geo: dict[str, Any] | None = None,
+) -> None:
     (x0, y0), (x1, y1) = grid.lower[:2], grid.upper[:2]
-    ax.plot([x0, x1, x1, x0, x0], [y0, y0, y1, y1, y0], color="black", lw=1.2)
+    if mask is None or grid.ndim != 2:
+        ax.plot([x0, x1, x1, x0, x0], [y0, y0, y1, y1, y0], color="black", lw=1.2)
+    else:
+        _area_outline(ax, grid, mask, geo)
     pad = 0.02 * max(x1 - x0, y1 - y0)
     ax.set_xlim(x0 - pad, x1 + pad)
     ax.set_ylim(y0 - pad, y1 + pad)
     ax.set_aspect("equal")
-    ax.set_xlabel("x")
-    ax.set_ylabel("y")
+    if mask is None:
+        ax.set_xlabel("x")
+        ax.set_ylabel("y")
+
+
+def _area_outline(
+    ax: Axes, grid: Grid, mask: NDArray[np.bool_], geo: dict[str, Any] | None
+) -> None:
+    """A search area's cells: outline and keep-out holes, outside greyed, metre axes and
+    a scale bar (areas are in metres; ``geo`` names the origin they are measured from)."""
+    from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar
+
+    extent = (grid.lower[0], grid.upper[0], grid.lower[1], grid.upper[1])
+    shade = np.where(mask, np.nan, 1.0).T
+    ax.imshow(
+        shade,
+        origin="lower",
+        extent=extent,
+        cmap=ListedColormap(["#D9D9D9"]),
+        interpolation="nearest",
+        zorder=0.5,
+    )
+    ax.add_collection(
+        LineCollection(
+            boundary_segments(grid, mask.astype(np.int8)), colors="black", linewidths=1.0, zorder=4
+        )
+    )
+    if geo is None:
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+    else:
+        e0, n0 = geo["origin"]
+        ax.set_xlabel(f"metres east of E {e0:.0f}  ({geo['crs']})")
+        ax.set_ylabel(f"metres north of N {n0:.0f}")
+    width = float(grid.upper[0] - grid.lower[0])
+    step = 10.0 ** math.floor(math.log10(width / 5))
+    length = max(m * step for m in (1, 2, 5) if m * step <= width / 4)
+    label = f"{length / 1000:g} km" if length >= 1000 else f"{length:g} m"
+    ax.add_artist(
+        AnchoredSizeBar(
+            ax.transData,
+            length,
+            label,
+            "lower right",
+            pad=0.4,
+            sep=3,
+            frameon=True,
+            size_vertical=width / 200,
+            fontproperties={"size": 8},
+        )
+    )
 
 
 def boundary_segments(grid: Grid, labels: NDArray[np.integer]) -> NDArray[np.float64]:
@@ -218,7 +277,7 @@ def plot_partition(
                     bbox={"boxstyle": "round,pad=0.2", "fc": "white", "alpha": 0.7},
                 )
             )
-    _domain(ax, grid)
+    _domain(ax, grid, mask=labels != OUTSIDE if np.any(labels == OUTSIDE) else None)
     ax.set_title("Generalized Voronoi partition")
     return PlotResult(ax, out)
 
@@ -262,7 +321,7 @@ def plot_trajectories(result: SearchResult, *, ax: Axes | None = None) -> PlotRe
             va="center",
             arrowprops={"arrowstyle": "-", "color": c, "lw": 0.6},
         )
-    _domain(ax, result.grid)
+    _domain(ax, result.grid, mask=result.mask, geo=getattr(result, "geo", None))
     flat = " (x-y projection)" if result.grid.ndim == 3 else ""
     ax.set_title(f"{result.strategy.upper()} trajectories{flat} ({result.n_searches} searches)")
     ax.legend(fontsize=8, loc="upper right")
@@ -340,11 +399,11 @@ def plot_phi(result: SearchResult, *, snapshot: int = -1, ax: Axes | None = None
     phi = result.phi_snapshots[snapshot]
     i = int(np.flatnonzero(result.time == t)[-1])
     pos = result.positions[i]
-    labels = partition(grid, pos, result.sensors).labels
+    labels = _labels(result, pos)
     extent = (grid.lower[0], grid.upper[0], grid.lower[1], grid.upper[1])
     out: dict[str, Any] = {}
     out["image"] = ax.imshow(
-        phi.T,
+        phi.T if result.mask is None else np.ma.masked_where(~result.mask.T, phi.T),
         origin="lower",
         extent=extent,
         cmap="viridis",
@@ -357,9 +416,17 @@ def plot_phi(result: SearchResult, *, snapshot: int = -1, ax: Axes | None = None
     )
     colors = agent_colors(result.n_agents)
     out["agents"] = ax.scatter(pos[:, 0], pos[:, 1], c=colors, edgecolors="black", s=60, zorder=5)
-    _domain(ax, grid)
+    _domain(ax, grid, mask=result.mask, geo=getattr(result, "geo", None))
     ax.set_title(f"Uncertainty at t = {t:g}")
     return PlotResult(ax, out)
+
+
+def _labels(result: SearchResult, pos: NDArray[np.float64]) -> NDArray[np.int32]:
+    """The partition at ``pos``, cells outside the result's search space left out."""
+    labels = partition(result.grid, pos, result.sensors).labels
+    if result.mask is not None:
+        labels = np.where(result.mask, labels, OUTSIDE).astype(np.int32)
+    return labels
 
 
 def phi_at(result: SearchResult, index: int) -> NDArray[np.float32]:
@@ -435,7 +502,7 @@ def animate(
         i = frames[n]
         pos = result.positions[i]
         image.set_data(phi_at(result, i).T)
-        bounds.set_segments(boundary_segments(grid, partition(grid, pos, result.sensors).labels))
+        bounds.set_segments(boundary_segments(grid, _labels(result, pos)))
         for a, line in enumerate(trails):
             line.set_data(result.positions[: i + 1, a, 0], result.positions[: i + 1, a, 1])
         dots.set_offsets(pos[:, :2])

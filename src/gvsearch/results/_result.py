@@ -270,11 +270,15 @@ class SearchResult:
 
             attrs["geo"] = json.dumps(self.geo)
             # CF grid mapping: x, y are projected metres minus the origin.
-            data["spatial_ref"] = ((), np.int8(0), {
-                "crs_wkt": CRS(self.geo["crs"]).to_wkt(),
-                "false_easting_origin": self.geo["origin"][0],
-                "false_northing_origin": self.geo["origin"][1],
-            })
+            data["spatial_ref"] = (
+                (),
+                np.int8(0),
+                {
+                    "crs_wkt": CRS(self.geo["crs"]).to_wkt(),
+                    "false_easting_origin": self.geo["origin"][0],
+                    "false_northing_origin": self.geo["origin"][1],
+                },
+            )
         ds = xr.Dataset(data, coords=coords, attrs=attrs)
         ds["mean_uncertainty"].attrs["long_name"] = "mean uncertainty density over Q"
         ds["searched"].attrs["long_name"] = "1 where the agents searched at this instant"

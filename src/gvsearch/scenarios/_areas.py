@@ -104,9 +104,7 @@ class RegionsDensity(_Model):
                 )
             cells = area.cells_in(geom)
             if not cells.any():
-                raise SpecError(
-                    "density.file", f"feature {i} ({name}) covers no cell of the area"
-                )
+                raise SpecError("density.file", f"feature {i} ({name}) covers no cell of the area")
             w[cells] += p / np.count_nonzero(cells)
             covered |= cells
         rest = area.mask & ~covered
@@ -196,9 +194,12 @@ class RasterDensity(_Model):
         geo = area.geo
         assert geo is not None
         pts = area.grid.points() + np.asarray(geo["origin"])
-        x, y = Transformer.from_crs(geo["crs"], crs, always_xy=True).transform(pts[:, 0], pts[:, 1])
-        col, row = ~affine * (np.asarray(x), np.asarray(y))
-        row, col = np.floor(row).astype(np.int64), np.floor(col).astype(np.int64)
+        to_raster = Transformer.from_crs(geo["crs"], crs, always_xy=True)
+        x, y = to_raster.transform(pts[:, 0], pts[:, 1])
+        inv = ~affine
+        x, y = np.asarray(x), np.asarray(y)
+        col = np.floor(inv.a * x + inv.b * y + inv.c).astype(np.int64)
+        row = np.floor(inv.d * x + inv.e * y + inv.f).astype(np.int64)
         on = (row >= 0) & (row < values.shape[0]) & (col >= 0) & (col < values.shape[1])
         on &= area.mask.ravel()
         if not on.any():
@@ -240,9 +241,9 @@ def _check_lonlat(key: str, lonlat: list[float]) -> None:
     lon, lat = lonlat
     if abs(lat) > 90:
         hint = " (latitude and longitude swapped? give [lon, lat])" if abs(lon) <= 90 else ""
-        raise SpecError(key, f"latitude {lat:g} is beyond ±90 in {lonlat}{hint}")
+        raise SpecError(key, f"latitude {lat} is beyond ±90 in {lonlat}{hint}")
     if abs(lon) > 180:
-        raise SpecError(key, f"longitude {lon:g} is beyond ±180 in {lonlat}")
+        raise SpecError(key, f"longitude {lon} is beyond ±180 in {lonlat}")
 
 
 def local_agents(space: Domain, agents: list[AgentSpec]) -> list[AgentSpec]:
@@ -276,9 +277,13 @@ def check_area_agents(scenario: Scenario, agents: list[AgentSpec]) -> None:
                 f"{a.position} is {space.where(p)}: generated positions are drawn in the "
                 "area's bounding box; list the agents with lonlat or position instead",
             )
-        key, value = ("lonlat", given[i].lonlat) if given[i].lonlat is not None else (
-            "position",
-            a.position,
+        key, value = (
+            ("lonlat", given[i].lonlat)
+            if given[i].lonlat is not None
+            else (
+                "position",
+                a.position,
+            )
         )
         raise SpecError(f"agents[{i}].{key}", f"{value} is {space.where(p)}")
 

@@ -238,7 +238,8 @@ class GaussianSpec(_Model):
 
     def build(self) -> Sensor:
         if self.half_range is not None:
-            return GaussianSensor.from_range(k=self.k, half_range=self.half_range, radius=self.radius)
+            h = self.half_range
+            return GaussianSensor.from_range(k=self.k, half_range=h, radius=self.radius)
         return GaussianSensor(self.k, self.alpha, self.radius)  # type: ignore[arg-type]
 
 

@@ -31,7 +31,7 @@ from numpy.typing import ArrayLike, NDArray
 from ._domain import Domain
 from ._grid import Grid
 
-__all__ = ["Area", "AreaError", "lonlat_to_local", "local_to_lonlat"]
+__all__ = ["Area", "AreaError", "local_to_lonlat", "lonlat_to_local"]
 
 #: How far inside the polygon :meth:`Area.project` puts points, as a fraction of a cell:
 #: far enough that rounding never lands them on the boundary, too small to matter.
@@ -69,6 +69,13 @@ def _shapely() -> Any:
     import shapely
 
     return shapely
+
+
+def explain_validity(geom: Any) -> str:
+    """shapely's reason why a geometry is not valid, with the offending point."""
+    from shapely.validation import explain_validity as explain
+
+    return str(explain(geom))
 
 
 class Area(Domain):
@@ -116,9 +123,7 @@ class Area(Domain):
         if geometry.geom_type not in ("Polygon", "MultiPolygon"):
             raise AreaError("file", f"the area must be polygons, got a {geometry.geom_type}")
         if not shapely.is_valid(geometry):
-            raise AreaError(
-                "file", f"the area polygon is not valid: {shapely.explain_validity(geometry)}"
-            )
+            raise AreaError("file", f"the area polygon is not valid: {explain_validity(geometry)}")
         x0, y0, x1, y1 = geometry.bounds
         if cell * cell > geometry.area or cell > min(x1 - x0, y1 - y0):
             raise AreaError(
@@ -132,13 +137,16 @@ class Area(Domain):
         self.cell = cell
         self.geometry = geometry
         self.keep_out = tuple(keep_out)
-        self._geo = None if geo is None else {"crs": str(geo["crs"]), "origin": list(geo["origin"])}
+        self._geo = None
+        if geo is not None:
+            self._geo = {"crs": str(geo["crs"]), "origin": [float(v) for v in geo["origin"]]}
         shapely.prepare(geometry)
         cx, cy = self.grid.centers()
         mask = shapely.contains_xy(geometry, *np.broadcast_arrays(cx, cy))
         if not mask.any():
             raise AreaError(
-                "cell", f"no cell centre of {cell:g} m cells falls inside the area; use smaller cells"
+                "cell",
+                f"no cell centre of {cell:g} m cells falls inside the area; use smaller cells",
             )
         mask.flags.writeable = False
         self._mask = mask
@@ -301,9 +309,7 @@ class Area(Domain):
             p[out] = near
         return p
 
-    def targets(
-        self, centroids: ArrayLike, labels: NDArray[np.integer]
-    ) -> NDArray[np.float64]:
+    def targets(self, centroids: ArrayLike, labels: NDArray[np.integer]) -> NDArray[np.float64]:
         """Where agents head: their centroid, or, where it is not free, the free point of
         the agent's own cell nearest to it (cell centres stand for the cell's points).
 
@@ -413,7 +419,11 @@ class Area(Domain):
                     continue
             # The goal is out of reach: head for the reachable node nearest to it.
             d0, p0 = dijkstra(
-                nodes.graph, directed=False, indices=starts, min_only=True, return_predecessors=True
+                nodes.graph,
+                directed=False,
+                indices=starts,
+                min_only=True,
+                return_predecessors=True,
             )
             reach = np.flatnonzero(np.isfinite(d0))
             near = reach[np.argmin(np.sum((nodes.xy[reach] - goal[k]) ** 2, axis=1))]
@@ -507,7 +517,9 @@ class Area(Domain):
         doc = _read_json(Path(path))
         src = _source_crs(doc)
         if self._geo is None:
-            raise AreaError("file", "this area is in local metres; map features need a geographic area")
+            raise AreaError(
+                "file", "this area is in local metres; map features need a geographic area"
+            )
         feats = doc.get("features") if doc.get("type") == "FeatureCollection" else [doc]
         if not isinstance(feats, list) or not feats:
             raise AreaError("file", f"{path} has no features")
@@ -551,7 +563,9 @@ class Area(Domain):
             one = polys[0] if len(polys) == 1 else shapely.MultiPolygon(polys)
             return mapping(one)
 
-        feats = [{"type": "Feature", "properties": {"role": "area"}, "geometry": lonlat(self.geometry)}]
+        feats = [
+            {"type": "Feature", "properties": {"role": "area"}, "geometry": lonlat(self.geometry)}
+        ]
         for k in self.keep_out:
             feats.append(
                 {
@@ -582,8 +596,9 @@ class _Nodes:
         rows, cols, w = [], [], []
         nx, ny = mask.shape
         for dx, dy in _OFFSETS:
+            # a: cells (i, j) with a neighbour (i + dx, j + dy) on the grid; b: those neighbours.
             a = self.id_of[max(0, -dx) : nx - max(0, dx), max(0, -dy) : ny - max(0, dy)]
-            b = self.id_of[max(0, dx) : nx + min(0, dx) or None, max(0, dy) : ny + min(0, dy) or None]
+            b = self.id_of[max(0, dx) : nx + min(0, dx), max(0, dy) : ny + min(0, dy)]
             keep = (a >= 0) & (b >= 0)
             a, b = a[keep], b[keep]
             lines = shapely.linestrings(np.stack([self.xy[a], self.xy[b]], axis=1))
@@ -619,7 +634,8 @@ def _ring(name: str, coords: ArrayLike) -> NDArray[np.float64]:
     try:
         r = np.array(coords, dtype=np.float64)
     except (TypeError, ValueError):
-        raise AreaError("file", f"{name} must be a list of [x, y] points, got {coords!r}") from None
+        msg = f"{name} must be a list of [x, y] points, got {coords!r}"
+        raise AreaError("file", msg) from None
     if r.ndim != 2 or r.shape[1] != 2 or not np.all(np.isfinite(r)):
         raise AreaError("file", f"{name} must be a list of finite [x, y] points")
     if len(np.unique(r, axis=0)) < 3:
@@ -629,10 +645,10 @@ def _ring(name: str, coords: ArrayLike) -> NDArray[np.float64]:
 
 def _check_valid(name: str, geom: Any) -> None:
     shapely = _shapely()
+    if not shapely.is_empty(geom) and not shapely.is_valid(geom):
+        raise AreaError("file", f"{name} is not a valid polygon: {explain_validity(geom)}")
     if shapely.is_empty(geom) or geom.area <= 0:
         raise AreaError("file", f"{name} is an empty polygon (no area)")
-    if not shapely.is_valid(geom):
-        raise AreaError("file", f"{name} is not a valid polygon: {shapely.explain_validity(geom)}")
 
 
 def _read_json(path: Path) -> dict[str, Any]:
@@ -702,7 +718,8 @@ def _features(doc: dict[str, Any]) -> list[tuple[str, str, Any]]:
             raise AreaError(
                 "file", f"feature {i} ({name}): role must be 'area' or 'keep_out', got {role!r}"
             )
-        out.append((role, name, _geometry(name, f.get("geometry") if isinstance(f, dict) else None)))
+        geom = _geometry(name, f.get("geometry") if isinstance(f, dict) else None)
+        out.append((role, name, geom))
     return out
 
 
@@ -727,13 +744,16 @@ def _check_lonlat(name: str, geom: Any) -> None:
     lon, lat = xy[:, 0], xy[:, 1]
     if np.any(np.abs(lat) > 90):
         k = int(np.argmax(np.abs(lat)))
-        swapped = " (latitude and longitude swapped? GeoJSON is [lon, lat])" if abs(lon[k]) <= 90 else ""
+        hint = " (latitude and longitude swapped? GeoJSON is [lon, lat])"
+        where = f"[{float(lon[k])}, {float(lat[k])}]"
         raise AreaError(
-            "file", f"{name}: latitude {lat[k]:g} is beyond ±90 at [{lon[k]:g}, {lat[k]:g}]{swapped}"
+            "file",
+            f"{name}: latitude {float(lat[k])} is beyond ±90 at {where}"
+            + (hint if abs(lon[k]) <= 90 else ""),
         )
     if np.any(np.abs(lon) > 180):
         k = int(np.argmax(np.abs(lon)))
-        raise AreaError("file", f"{name}: longitude {lon[k]:g} is beyond ±180")
+        raise AreaError("file", f"{name}: longitude {float(lon[k])} is beyond ±180")
 
 
 def _transform(transformer: Any, geom: Any) -> Any:
