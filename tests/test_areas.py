@@ -20,8 +20,8 @@ from hypothesis import strategies as st  # noqa: E402
 
 import gvsearch as gv  # noqa: E402
 
-EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
-LAKE = EXAMPLES / "areas" / "lake_bled.geojson"
+EXAMPLES = Path(__file__).resolve().parent.parent / "examples" / "areas"
+LAKE = EXAMPLES / "lake_bled.geojson"
 
 
 def _segments_ok(area: gv.Area, holes: list, positions: np.ndarray) -> None:
@@ -131,6 +131,28 @@ def test_hcds_crosses_to_density_behind_a_wall() -> None:
     assert res.mean_uncertainty[-1] < 0.5 * res.mean_uncertainty[0]
 
 
+def test_area_run_resumes_from_a_checkpoint_identically(tmp_path: Path) -> None:
+    area, _ = _wall_area()
+    cx = area.grid.centers()[0]
+    phi0 = np.where(cx > 110.0, 1.0, 0.2) * np.ones(area.grid.shape)
+    team = [gv.GaussianSensor.from_range(k=0.8, half_range=h) for h in (20.0, 30.0)]
+    opts = gv.SimulationOptions(strategy="hcds", max_time=30, control=gv.Saturated(0.5, 4.0))
+
+    def fresh() -> gv.Simulation:
+        return gv.Simulation(area, [[60.0, 50.0], [40.0, 20.0]], team, phi0, options=opts)
+
+    full = fresh().run()
+    sim = fresh()
+    for _ in range(12):
+        sim.step()
+    sim.save_checkpoint(tmp_path / "state.npz")
+    again = fresh()
+    again.restore(tmp_path / "state.npz")
+    res = again.run()
+    assert np.array_equal(res.positions, full.positions)
+    assert np.array_equal(res.phi, full.phi)
+
+
 def test_targets_move_centroids_in_holes_to_the_own_cell() -> None:
     area, _ = _wall_area()
     labels = gv.partition(
@@ -191,8 +213,7 @@ def test_sensor_from_range() -> None:
 
 
 def _copy_example(tmp_path: Path, name: str) -> Path:
-    shutil.copytree(EXAMPLES / "areas", tmp_path / "areas")
-    shutil.copy(EXAMPLES / f"{name}.toml", tmp_path / f"{name}.toml")
+    shutil.copytree(EXAMPLES, tmp_path, dirs_exist_ok=True)
     return tmp_path / f"{name}.toml"
 
 
@@ -242,10 +263,19 @@ def test_lake_run_folder_round_trips(tmp_path: Path) -> None:
     assert (out / "trajectories.png").is_file() and (out / "phi.png").is_file()
 
 
+@pytest.mark.parametrize("name", ["lake_bled", "uetliberg_forest"])
+def test_examples_keep_every_path_in_the_area(name: str) -> None:
+    sc = gv.load_scenario(EXAMPLES / f"{name}.toml")
+    area = sc.space()
+    res = sc.simulation(max_time=300.0).run()
+    _segments_ok(area, [k.geometry for k in area.keep_out], res.positions)
+    assert res.mean_uncertainty[-1] < res.mean_uncertainty[0]
+
+
 def test_regions_prior_puts_each_probability_in_its_region() -> None:
     sc = gv.load_scenario(EXAMPLES / "lake_bled.toml")
     area, phi = sc.space(), sc.initial_density()
-    ((props, region),) = area.read_features(EXAMPLES / "areas" / "lake_bled_regions.geojson")
+    ((props, region),) = area.read_features(EXAMPLES / "lake_bled_regions.geojson")
     inside = area.cells_in(region)
     assert phi.max() == 1.0 and np.all(phi[~area.mask] == 0)
     assert phi[inside].sum() / phi[area.mask].sum() == pytest.approx(props["probability"])
@@ -290,7 +320,7 @@ def test_raster_prior_is_sampled_at_cell_centres(tmp_path: Path) -> None:
         ds.write(data, 1)
     _edit(
         path,
-        'kind = "regions"\nfile = "areas/lake_bled_regions.geojson"\nrest = 0.4',
+        'kind = "regions"\nfile = "lake_bled_regions.geojson"\nrest = 0.4',
         'kind = "raster"\npath = "prior.tif"',
     )
     sc = gv.load_scenario(path)
@@ -311,7 +341,7 @@ SQUARE_SF = [[-122.4, 37.7], [-122.39, 37.7], [-122.39, 37.71], [-122.4, 37.71],
 
 def _area_file(tmp_path: Path, coords: list) -> None:
     doc = {"type": "Polygon", "coordinates": [coords] if coords else []}
-    (tmp_path / "areas" / "lake_bled.geojson").write_text(json.dumps(doc))
+    (tmp_path / "lake_bled.geojson").write_text(json.dumps(doc))
 
 
 def _swap(coords: list) -> list:
@@ -344,13 +374,13 @@ BAD = {
     "prior_without_mass": (
         lambda p, t: _edit(
             p,
-            'kind = "regions"\nfile = "areas/lake_bled_regions.geojson"\nrest = 0.4',
+            'kind = "regions"\nfile = "lake_bled_regions.geojson"\nrest = 0.4',
             'kind = "rings"\ncenter_lonlat = [14.2, 46.4]\nradii = [100.0]\nprobabilities = [1.0]',
         ),
         r"density: the prior has no mass inside the area",
     ),
     "region_outside": (
-        lambda p, t: (t / "areas" / "lake_bled_regions.geojson").write_text(
+        lambda p, t: (t / "lake_bled_regions.geojson").write_text(
             json.dumps(
                 {
                     "type": "FeatureCollection",
@@ -414,7 +444,7 @@ def test_raster_that_misses_the_area(tmp_path: Path) -> None:
         ds.write(np.ones((4, 4), dtype=np.float32), 1)
     _edit(
         path,
-        'kind = "regions"\nfile = "areas/lake_bled_regions.geojson"\nrest = 0.4',
+        'kind = "regions"\nfile = "lake_bled_regions.geojson"\nrest = 0.4',
         'kind = "raster"\npath = "far.tif"',
     )
     with pytest.raises(gv.ScenarioError, match=r"density\.path: the raster .* does not overlap"):

@@ -129,9 +129,15 @@ def _area_outline(
         interpolation="nearest",
         zorder=0.5,
     )
+    # One empty cell around the grid, so that the outline closes along the grid's edge.
+    h = grid.spacing
+    padded = Grid(grid.lower - h, grid.upper + h, (grid.shape[0] + 2, grid.shape[1] + 2))
     ax.add_collection(
         LineCollection(
-            boundary_segments(grid, mask.astype(np.int8)), colors="black", linewidths=1.0, zorder=4
+            boundary_segments(padded, np.pad(mask, 1).astype(np.int8)),
+            colors="black",
+            linewidths=1.0,
+            zorder=4,
         )
     )
     if geo is None:

@@ -305,6 +305,6 @@ def absolute_paths(data: dict[str, Any], base_dir: Path) -> None:
     if data.get("area"):
         data["area"]["file"] = str(_resolve(base_dir, data["area"]["file"]))
     dens = data.get("density") or {}
-    key = {"regions": "file", "raster": "path"}.get(dens.get("kind"))
+    key = {"regions": "file", "raster": "path"}.get(str(dens.get("kind")))
     if key is not None:
         dens[key] = str(_resolve(base_dir, dens[key]))

@@ -387,6 +387,7 @@ class Scenario(_Model):
             raise ValueError("agents: at least one agent is needed")
         check_area_agents(self, agents)
         for i, a in enumerate(agents):
+            assert a.position is not None  # agent_list places lonlat agents
             if len(a.position) != grid.ndim:
                 raise ValueError(
                     f"agents[{i}].position: {a.position} has {len(a.position)} coordinates; "
@@ -400,6 +401,7 @@ class Scenario(_Model):
                 )
         seen: dict[tuple[float, ...], int] = {}
         for i, a in enumerate(agents):
+            assert a.position is not None
             key = tuple(a.position)
             if key in seen:
                 raise ValueError(f"agents[{i}].position: {a.position} repeats agents[{seen[key]}]")

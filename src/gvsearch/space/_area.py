@@ -222,7 +222,8 @@ class Area(Domain):
         src = _source_crs(doc)
         parts = _features(doc)
         geographic = src.is_geographic
-        areas, keep = [], []
+        areas: list[tuple[str, Any]] = []
+        keep: list[tuple[str, Any]] = []
         for role, name, geom in parts:
             if geographic:
                 _check_lonlat(name, geom)
