@@ -30,3 +30,9 @@ def bump(grid, center, width=2.0):
 @pytest.fixture
 def rng():
     return np.random.default_rng(12345)
+
+
+@pytest.fixture(params=["numba", "numpy"])
+def backend(request):
+    """Every backend of the pass: theorem and strategy tests run on each."""
+    return request.param

@@ -69,7 +69,7 @@ def test_per_agent_speed_count_must_match():
     ],
     ids=["proportional", "saturated", "constant_speed"],
 )
-def test_deploy_phase_never_decreases_the_objective(law):
+def test_deploy_phase_never_decreases_the_objective(law, backend):
     """Theorems 2-4 in discrete time: H is non-decreasing while HSDS deploys."""
     grid = gv.Grid.square(10.0, 120)
     team = [gv.GaussianSensor(k, a) for k, a in zip((0.8, 0.6, 0.9, 0.7), PAPER_ALPHAS)]
@@ -85,6 +85,7 @@ def test_deploy_phase_never_decreases_the_objective(law):
         tolerance=0.01,
         max_time=400,
         target=0.0,
+        backend=backend,
     )
     first = int(np.flatnonzero(res.searched)[0])
     assert first > 10  # a real deploy phase took place before the first search

@@ -15,31 +15,55 @@ def _case1(n=100):
 
 
 @pytest.mark.parametrize("strategy", ["hsds", "hcds"])
-def test_uncertainty_decays_at_least_geometrically(strategy):
-    """Theorems 5-6: phi_n <= phi_0 l^n, l = 1 - min k exp(-max alpha D(Q)^2)."""
+def test_uncertainty_decays_at_least_geometrically(strategy, backend):
+    """Theorems 5-6: phi_n <= phi_0 l_1 ... l_n with every factor l_s < 1.
+
+    The paper's l = 1 - min k exp(-max alpha D(Q)^2) is 1.0 in floating point on this
+    grid, so the test takes each search's factor from the positions actually reached:
+    l_s = max over q of (1 - max_i k_i exp(-alpha_i |p_i - q|^2)).
+    """
     grid = gv.Grid.square(10.0, 80)
     team = [gv.GaussianSensor(k, a) for k, a in zip((0.8, 0.5, 0.9, 0.6), PAPER_ALPHAS)]
     phi0 = bump(grid, (4.0, 6.0))
     res = gv.simulate(
-        grid, CORNER, team, phi0, strategy=strategy, target=1e-3, tolerance=0.1, max_time=2000
+        grid,
+        CORNER,
+        team,
+        phi0,
+        strategy=strategy,
+        target=1e-3,
+        tolerance=0.1,
+        max_time=2000,
+        backend=backend,
     )
     assert res.mean_uncertainty[-1] <= 1e-3
     assert res.time_to_target == res.time[-1]
     ks = np.array([s.k for s in team])
     alphas = np.array([s.alpha for s in team])
-    ell = 1 - ks.min() * np.exp(-alphas.max() * grid.diameter**2)
-    n = res.n_searches
-    assert np.all(res.phi <= phi0 * ell**n * (1 + 1e-12))
+    pts = grid.points()
+    log_l = 0.0
+    for t in np.flatnonzero(res.searched):
+        d2 = ((pts[:, None, :] - res.positions[t][None]) ** 2).sum(axis=2)
+        f_best = (ks * np.exp(-alphas * d2)).max(axis=1)
+        log_l += np.log1p(-f_best.min())
+    assert np.exp(log_l) < 0.75  # a bound that can fail: well below the trivial phi_0
+    assert np.all(res.phi <= phi0 * np.exp(log_l) * (1 + 1e-9))
     # Every search strictly lowers the mean uncertainty; moves alone never change it.
     dm = np.diff(res.mean_uncertainty)
     assert np.all(dm[res.searched[1:]] < 0)
     assert np.all(dm[~res.searched[1:]] == 0)
 
 
-def test_hcds_is_faster_in_time_and_hsds_uses_fewer_searches():
+def test_hcds_is_faster_in_time_and_hsds_uses_fewer_searches(backend):
     """Section X on the paper's Case 1 sensors."""
     grid, team = _case1()
-    kw = {"control": gv.Proportional(0.5), "target": 0.05, "max_time": 500, "tolerance": 0.1}
+    kw = {
+        "control": gv.Proportional(0.5),
+        "target": 0.05,
+        "max_time": 500,
+        "tolerance": 0.1,
+        "backend": backend,
+    }
     hsds = gv.simulate(grid, CORNER, team, grid.uniform(), strategy="hsds", **kw)
     hcds = gv.simulate(grid, CORNER, team, grid.uniform(), strategy="hcds", **kw)
     assert hsds.time_to_target is not None and hcds.time_to_target is not None
