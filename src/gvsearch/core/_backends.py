@@ -10,14 +10,24 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import Any, Literal, NamedTuple, get_args
 
 import numpy as np
 from numpy.typing import NDArray
 
 from ._team import Team
 
-__all__ = ["BACKENDS", "BackendWarning", "PassOutput", "available_backends", "resolve_backend"]
+__all__ = [
+    "BACKENDS",
+    "Backend",
+    "BackendWarning",
+    "PassOutput",
+    "available_backends",
+    "resolve_backend",
+]
+
+#: The names of the backends (the keys of :data:`BACKENDS`).
+Backend = Literal["numba", "numpy"]
 
 
 class PassOutput(NamedTuple):
@@ -49,6 +59,7 @@ def _numba(*args: Any) -> PassOutput:
 
 #: Backend name -> pass function ``(grid, pos, team, phi, mask, do_search, workspace)``.
 BACKENDS: dict[str, Callable[..., PassOutput]] = {"numba": _numba, "numpy": _numpy}
+assert tuple(BACKENDS) == get_args(Backend)
 
 _numba_ok: bool | None = None
 _warned: set[str] = set()

@@ -23,14 +23,13 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..space._domain import Domain, as_domain
 from ..space._grid import Grid
-from ._backends import resolve_backend
+from ._backends import Backend, resolve_backend
 from ._sensors import Sensor, check_sensors
 from ._team import Team, Workspace, check_can_search
 
@@ -46,7 +45,6 @@ __all__ = [
     "voronoi_pass",
 ]
 
-Backend = Literal["numba", "numpy"]
 Space = Grid | Domain
 
 

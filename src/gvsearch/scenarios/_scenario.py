@@ -32,10 +32,11 @@ from pydantic import (
     model_validator,
 )
 
-from ..core._sensors import GaussianSensor, QuadraticSensor, Sensor
+from ..core._backends import Backend
+from ..core._sensors import MAX_ALPHA, GaussianSensor, QuadraticSensor, Sensor
 from ..space._grid import Grid
 from ..strategies._control import ConstantSpeed, ControlLaw, Proportional, Saturated
-from ..strategies._options import SimulationOptions
+from ..strategies._options import SavePhi, SimulationOptions
 from ..strategies._simulation import Simulation
 
 __all__ = ["Scenario", "ScenarioError", "from_dict", "load_scenario"]
@@ -206,7 +207,7 @@ class GaussianSpec(_Model):
 
     kind: Literal["gaussian"]
     k: Annotated[float, Field(gt=0.0, lt=1.0, allow_inf_nan=False)]
-    alpha: Annotated[float, Field(gt=0.0, le=1e100, allow_inf_nan=False)]
+    alpha: Annotated[float, Field(gt=0.0, le=MAX_ALPHA, allow_inf_nan=False)]
     radius: PositiveFloat | None = None
 
     def build(self) -> Sensor:
@@ -316,7 +317,7 @@ class ControlSpec(_Model):
 class OutputSpec(_Model):
     """What ``gvsearch run`` keeps."""
 
-    save_phi: Literal["none", "searches", "all"] = "searches"
+    save_phi: SavePhi = "searches"
     figures: bool = True
 
 
@@ -331,7 +332,7 @@ class Scenario(_Model):
     strategy: StrategySpec
     control: ControlSpec = ControlSpec()
     output: OutputSpec = OutputSpec()
-    backend: Literal["numba", "numpy"] = "numba"
+    backend: Backend = "numba"
     _base_dir: Path = PrivateAttr(default_factory=Path.cwd)
     # load_scenario builds the density to validate it; keep it for the run.
     _density: NDArray[np.float64] | None = PrivateAttr(default=None)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
 from .._validate import check_number
 from ..core._backends import check_backend
@@ -14,9 +14,9 @@ from ._strategy import Strategy, make_strategy, strategy_from_dict
 
 __all__ = ["SAVE_PHI", "SavePhi", "SimulationOptions"]
 
-SavePhi = Literal["none", "searches", "all"]
 #: Which density snapshots a run keeps besides the initial one.
-SAVE_PHI: tuple[str, ...] = ("none", "searches", "all")
+SavePhi = Literal["none", "searches", "all"]
+SAVE_PHI: tuple[str, ...] = get_args(SavePhi)
 
 
 @dataclass(frozen=True)
