@@ -1,5 +1,7 @@
 """Control laws (Sections IV.D and V) and their convergence (Theorems 2-4)."""
 
+import warnings
+
 import numpy as np
 import pytest
 
@@ -109,3 +111,20 @@ def test_quadratic_deploy_is_lloyd_and_monotone():
         h.append(res.objective)
         pos = pos + 1.0 * (res.centroids - pos)  # Proportional with gain * dt = 1
     assert np.all(np.diff(h) >= -1e-12 * abs(h[0]))
+
+
+def test_constant_speed_that_would_oscillate_warns():
+    with pytest.warns(RuntimeWarning, match="oscillates around the centroid"):
+        gv.SimulationOptions(control=gv.ConstantSpeed([0.5, 2.0], slow_radius=1.0))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        gv.SimulationOptions(control=gv.ConstantSpeed([0.5, 1.9], slow_radius=1.0))
+        gv.SimulationOptions(control=gv.ConstantSpeed(3.0, slow_radius=1.0), dt=0.5)
+
+
+def test_constant_speed_keeps_full_speed_outside_any_slow_radius():
+    law = gv.ConstantSpeed(1.0, slow_radius=0.5)
+    u = law.velocity([[0.6, 0.0]], [[0.0, 0.0]])
+    np.testing.assert_allclose(u, [[-1.0, 0.0]])
+    u = law.velocity([[0.25, 0.0]], [[0.0, 0.0]])
+    np.testing.assert_allclose(u, [[-0.5, 0.0]])

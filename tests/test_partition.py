@@ -61,6 +61,43 @@ def test_lemma1_gradient_equals_finite_differences(team):
     np.testing.assert_allclose(analytic, numeric, rtol=1e-4, atol=1e-6 * np.abs(analytic).max())
 
 
+def test_lemma1_holds_for_shifted_range_limited_sensors_even_across_circles():
+    """Section VIII: with f_hat = f - f(R), H is continuous at R and 2 M (C - p) is exact."""
+    grid = gv.Grid.square(10.0, 300)
+    pos = np.array([[2.1, 2.7], [5.3, 4.9], [7.7, 3.1], [3.4, 7.6]])
+    pos += 1e-3 * np.sqrt([[2, 3], [5, 7], [11, 13], [17, 19]])
+    # Unequal cut-offs f(R) and overlapping circles: no assumption of the paper helps here.
+    team = [
+        gv.GaussianSensor(k, a, radius=r, shifted=True)
+        for k, a, r in zip((0.8, 0.6, 0.9, 0.7), PAPER_ALPHAS, (3.0, 4.5, 3.5, 2.5))
+    ]
+    assert not gv.core.equal_cutoff(team)
+    phi = bump(grid, (6.0, 6.0))
+    analytic = gv.gradient(grid, pos, team, phi, backend="numpy")
+    numeric = _fd_gradient(grid, pos, team, phi, 1e-6)
+    assert np.abs(analytic).max() > 1e-3
+    np.testing.assert_allclose(analytic, numeric, rtol=1e-4, atol=1e-5 * np.abs(analytic).max())
+
+
+def test_shifted_and_hard_cutoff_agree_when_the_cutoffs_are_equal(rng):
+    """The paper's assumption f_i(R_i) = f_j(R_j): then both forms give the same cells."""
+    grid = gv.Grid.square(10.0, 120)
+    alphas = rng.uniform(0.05, 0.6, 5)
+    radii = rng.uniform(2.0, 5.0, 5)
+    ks = 0.5 * np.exp(alphas * radii**2 - (alphas * radii**2).max())  # same k exp(-alpha R^2)
+    ks = np.clip(ks / ks.max() * 0.9, 1e-6, 0.9)
+    cut = [gv.GaussianSensor(k, a, radius=r) for k, a, r in zip(ks, alphas, radii)]
+    shifted = [
+        gv.GaussianSensor(k, a, radius=r, shifted=True) for k, a, r in zip(ks, alphas, radii)
+    ]
+    assert gv.core.equal_cutoff(shifted)
+    pos = random_positions(rng, grid, 5)
+    a = gv.partition(grid, pos, cut, backend="numpy").labels
+    b = gv.partition(grid, pos, shifted, backend="numpy").labels
+    assert np.count_nonzero(a != b) <= 2  # only exact near-ties may round differently
+    assert np.count_nonzero(a >= 0) > grid.n_cells // 4
+
+
 def test_gradient_is_twice_mass_times_offset():
     grid = gv.Grid.square(10.0, 120)
     team = [gv.GaussianSensor(0.8, a) for a in PAPER_ALPHAS]

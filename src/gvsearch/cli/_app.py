@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 from rich.console import Console
@@ -45,8 +45,8 @@ class ProgressBar:
         self.quiet = quiet
         self.label = label
         self.start = time.monotonic()
-        self.bar = None
-        self.task = None
+        self.bar: Any = None  # a rich Progress, created once the work has taken a second
+        self.task: Any = None
 
     def update(self, completed: float, status: str = "") -> None:
         if self.quiet:

@@ -11,7 +11,7 @@ from ._partition import (
     search,
     voronoi_pass,
 )
-from ._sensors import CustomSensor, GaussianSensor, QuadraticSensor, Sensor
+from ._sensors import CustomSensor, GaussianSensor, QuadraticSensor, Sensor, equal_cutoff
 
 __all__ = [
     "CustomSensor",
@@ -22,6 +22,7 @@ __all__ = [
     "Sensor",
     "centroids",
     "check_positions",
+    "equal_cutoff",
     "gradient",
     "objective",
     "partition",

@@ -50,11 +50,13 @@ def numba_pass(
     value = ws.value.reshape(shape3)
     has_phi = phi is not None
     phi3 = phi.reshape(shape3) if phi is not None else np.zeros((1, 1, 1))
-    phi_out = ws.phi_out(phi).reshape(shape3) if do_search and has_phi else np.zeros((1, 1, 1))
+    phi_out = (
+        ws.phi_out(phi).reshape(shape3) if do_search and phi is not None else np.zeros((1, 1, 1))
+    )
     flat = np.zeros(1)
     flat.flags.writeable = False  # the same array type as the grid's read-only axes
     axes = [*grid.axes, flat][:3]
-    s0, s1, h_sum = fused_pass(
+    s0, s1, h_sum = fused_pass(  # type: ignore[call-arg]
         *axes,
         tile,
         block,

@@ -157,7 +157,7 @@ class PassResult:
     objective : float
         ``H = sum phi f_best dV`` with the density *before* any search in this pass,
         i.e. the uncertainty that a search at these positions removes.
-    phi : ndarray of shape ``grid.shape``
+    phi : ndarray of shape ``grid.shape``, or None
         The density the centroids were computed with: after the search update when the
         pass searched, otherwise the input density.
     """
@@ -166,7 +166,7 @@ class PassResult:
     mass: NDArray[np.float64]
     centroids: NDArray[np.float64]
     objective: float
-    phi: NDArray[np.float64]
+    phi: NDArray[np.float64] | None
     _first_moment: NDArray[np.float64] = field(repr=False)
 
     @property
@@ -399,4 +399,6 @@ def search(
     ndarray of shape ``grid.shape``
         The new density (the input is not modified).
     """
-    return voronoi_pass(space, positions, sensors, phi, search=True, backend=backend).phi
+    out = voronoi_pass(space, positions, sensors, phi, search=True, backend=backend).phi
+    assert out is not None  # a search pass always returns its density
+    return out

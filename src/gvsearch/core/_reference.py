@@ -33,8 +33,9 @@ def numpy_pass(
     axes = grid.axes
     labels = np.full(grid.n_cells, OUTSIDE, dtype=np.int32)
     value = np.zeros(grid.n_cells)
-    phi_flat = None if phi is None else phi.ravel()
-    phi_out = None if phi is None else phi_flat.copy()
+    # Without a density only labels and values are computed: an empty density stands in.
+    phi_flat = np.zeros(0) if phi is None else phi.ravel()
+    phi_out = phi_flat.copy()
     inside = None if mask is None else mask.ravel()
     s0 = np.zeros(n)
     s1 = np.zeros((n, d))
@@ -46,9 +47,10 @@ def numpy_pass(
         q = np.stack([axes[k][i] for k, i in enumerate(np.unravel_index(idx, grid.shape))], 1)
         best = np.full(idx.size, -np.inf)
         win = np.full(idx.size, UNREACHED, dtype=np.int32)
-        for i, s in enumerate(team):
+        for i, s in enumerate(team.sensors):
             r2 = _squared_distance(q, pos[i])
-            sc = s.log_node(r2) if log_space else s.node(r2)
+            log_f = s.log_node(r2) if log_space else None
+            sc = s.node(r2) if log_f is None else log_f
             if s.radius is not None:
                 sc = np.where(r2 <= s.radius**2, sc, -np.inf)
             better = sc > best
@@ -71,7 +73,7 @@ def numpy_pass(
             w = -rho * team[i].dnode_dr2(r2)
             s0[i] += np.sum(w)
             s1[i] += w @ (q[sel] - pos[i])
-    phi_used = phi_out.reshape(grid.shape) if do_search else phi
+    phi_used = phi_out.reshape(grid.shape) if do_search and phi is not None else phi
     return labels.reshape(grid.shape), value.reshape(grid.shape), phi_used, s0, s1, h_sum
 
 

@@ -95,16 +95,29 @@ class GaussianSensor(Sensor):
     alpha : float
         Decay rate, ``alpha > 0``; larger alpha means a shorter reach.
     radius : float, optional
-        Sensing range R > 0; unlimited when None.
+        Sensing range R > 0; unlimited when None. The sensor sees nothing beyond R.
+    shifted : bool, default False
+        Use the paper's range-limited node function (Section VIII):
+        ``f_hat(r) = k exp(-alpha r^2) - k exp(-alpha R^2)`` inside R, 0 beyond, which is
+        continuous at R; needs a radius. Without it the node function drops from
+        ``f(R)`` to 0 at R (a hard cut-off).
 
     Notes
     -----
-    Node function ``f(r) = k exp(-alpha r^2)``; ``df/d(r^2) = -alpha f``.
+    Node function ``f(r) = k exp(-alpha r^2)``; ``df/d(r^2) = -alpha k exp(-alpha r^2)``
+    (the same with ``shifted``). With the hard cut-off, H jumps where a cell crosses a
+    sensing circle, and :func:`~gvsearch.gradient` (``2 M (C - p)``) is the derivative
+    between those jumps: it omits the moving-boundary term. With ``shifted=True`` H is
+    continuous there and the gradient is exact (Lemma 1). The paper also assumes every
+    sensor has the same cut-off value ``f(R)``; :func:`equal_cutoff` checks a team.
+
+    Range-limited teams with ``shifted=True`` run on the numpy reference backend.
     """
 
     k: float
     alpha: float
     radius: float | None = None
+    shifted: bool = False
 
     def __post_init__(self) -> None:
         k = check_number("k", self.k)
@@ -117,22 +130,38 @@ class GaussianSensor(Sensor):
         object.__setattr__(self, "k", k)
         object.__setattr__(self, "alpha", alpha)
         object.__setattr__(self, "radius", _positive_radius(self.radius))
+        if self.shifted not in (True, False):
+            raise ValueError(f"shifted must be True or False, got {self.shifted!r}")
+        if self.shifted and self.radius is None:
+            raise ValueError("shifted=True needs a radius: f - f(R) is defined inside R")
+
+    @property
+    def cutoff(self) -> float:
+        """``f(R) = k exp(-alpha R^2)``: the unshifted value at the range (0 if unlimited)."""
+        return 0.0 if self.radius is None else self.k * math.exp(-self.alpha * self.radius**2)
 
     def node(self, r2: NDArray[np.float64]) -> NDArray[np.float64]:
-        return self.k * np.exp(-self.alpha * np.asarray(r2))
+        f = self.k * np.exp(-self.alpha * np.asarray(r2))
+        return f - self.cutoff if self.shifted else f
 
     def dnode_dr2(self, r2: NDArray[np.float64]) -> NDArray[np.float64]:
-        return -self.alpha * self.node(r2)
+        return -self.alpha * self.k * np.exp(-self.alpha * np.asarray(r2))
 
-    def log_node(self, r2: NDArray[np.float64]) -> NDArray[np.float64]:
+    def log_node(self, r2: NDArray[np.float64]) -> NDArray[np.float64] | None:
+        if self.shifted:
+            return None  # log(f - f(R)) has no simple form; rank f itself
         return math.log(self.k) - self.alpha * np.asarray(r2)
 
-    def _kernel_params(self) -> tuple[int, float, float]:
+    def _kernel_params(self) -> tuple[int, float, float] | None:
+        if self.shifted:
+            return None
         return KIND_GAUSSIAN, math.log(self.k), self.alpha
 
     def describe(self) -> str:
         text = f"k={self.k:.3g}, α={self.alpha:.3g}"
-        return text if self.radius is None else f"{text}, R={self.radius:.3g}"
+        if self.radius is None:
+            return text
+        return f"{text}, R={self.radius:.3g}" + (" (shifted)" if self.shifted else "")
 
 
 @dataclass(frozen=True)
@@ -236,6 +265,16 @@ class CustomSensor(Sensor):
         return self.name if self.radius is None else f"{self.name}, R={self.radius:.3g}"
 
 
+def equal_cutoff(sensors: Sequence[Sensor], *, rtol: float = 1e-9) -> bool:
+    """Whether every range-limited Gaussian sensor has the same ``f(R)``.
+
+    The paper's range-limited statements (Section VIII: the shifted objective has the
+    same critical points as the unshifted one) assume this.
+    """
+    cuts = [s.cutoff for s in sensors if isinstance(s, GaussianSensor) and s.radius is not None]
+    return not cuts or bool(np.allclose(cuts, cuts[0], rtol=rtol, atol=0.0))
+
+
 def check_sensors(sensors: Sequence[Sensor], n_agents: int) -> tuple[Sensor, ...]:
     """Validate a team's sensor list against the number of agents."""
     team = tuple(sensors)
@@ -251,7 +290,11 @@ def sensor_to_dict(sensor: Sensor) -> dict[str, object]:
     """A JSON-ready description of a sensor (custom sensors keep only their name)."""
     radius = sensor.radius
     if isinstance(sensor, GaussianSensor):
-        return {"kind": "gaussian", "k": sensor.k, "alpha": sensor.alpha, "radius": radius}
+        out: dict[str, object] = {"kind": "gaussian", "k": sensor.k, "alpha": sensor.alpha}
+        out["radius"] = radius
+        if sensor.shifted:
+            out["shifted"] = True
+        return out
     if isinstance(sensor, QuadraticSensor):
         return {"kind": "quadratic", "radius": radius}
     return {"kind": "custom", "name": getattr(sensor, "name", type(sensor).__name__)}
@@ -261,7 +304,12 @@ def sensor_from_dict(data: dict[str, object]) -> Sensor:
     """Inverse of :func:`sensor_to_dict` for the built-in sensors."""
     kind = data.get("kind")
     if kind == "gaussian":
-        return GaussianSensor(data["k"], data["alpha"], data.get("radius"))  # type: ignore[arg-type]
+        return GaussianSensor(
+            data["k"],  # type: ignore[arg-type]
+            data["alpha"],  # type: ignore[arg-type]
+            data.get("radius"),  # type: ignore[arg-type]
+            bool(data.get("shifted", False)),
+        )
     if kind == "quadratic":
         return QuadraticSensor(data.get("radius"))  # type: ignore[arg-type]
     raise ValueError(f"cannot rebuild a sensor of kind {kind!r}; pass the sensors explicitly")

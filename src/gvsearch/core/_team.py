@@ -40,12 +40,17 @@ class Team:
         # Compare log f when every sensor has one: exact where f underflows.
         self.log_space = all(s.log_node(np.zeros(1)) is not None for s in self.sensors)
         params = [s._kernel_params() for s in self.sensors]
-        self.compiled = None
-        if all(p is not None for p in params):
+        # (kind, a, b, r^2 max) per agent for the compiled kernel; None: a Python-only sensor.
+        self.compiled: (
+            tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
+            | None
+        ) = None
+        if not any(p is None for p in params):
+            known = [p for p in params if p is not None]
             self.compiled = (
-                np.array([p[0] for p in params], dtype=np.int64),
-                np.array([p[1] for p in params], dtype=np.float64),
-                np.array([p[2] for p in params], dtype=np.float64),
+                np.array([p[0] for p in known], dtype=np.int64),
+                np.array([p[1] for p in known], dtype=np.float64),
+                np.array([p[2] for p in known], dtype=np.float64),
                 np.array([np.inf if s.radius is None else s.radius**2 for s in self.sensors]),
             )
 

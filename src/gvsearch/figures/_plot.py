@@ -18,7 +18,7 @@ import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import matplotlib
 import matplotlib.pyplot as plt
@@ -192,7 +192,7 @@ def plot_partition(
         interpolation="nearest",
     )
     out["boundaries"] = ax.add_collection(
-        LineCollection(boundary_segments(grid, labels), colors="black", linewidths=0.8)
+        LineCollection(list(boundary_segments(grid, labels)), colors="black", linewidths=0.8)
     )
     if standard and len(sensors) > 1:
         from scipy.spatial import cKDTree
@@ -200,7 +200,7 @@ def plot_partition(
         plain = cKDTree(pos).query(grid.points())[1].reshape(grid.shape)
         out["standard"] = ax.add_collection(
             LineCollection(
-                boundary_segments(grid, plain), colors="0.3", linewidths=0.8, linestyles=":"
+                list(boundary_segments(grid, plain)), colors="0.3", linewidths=0.8, linestyles=":"
             )
         )
     out["nodes"] = ax.scatter(pos[:, 0], pos[:, 1], marker="*", s=120, c="black", zorder=5)
@@ -253,7 +253,7 @@ def plot_trajectories(result: SearchResult, *, ax: Axes | None = None) -> PlotRe
         angle = 2 * np.pi * (i + 0.5) / result.n_agents
         ax.annotate(
             result.sensors[i].describe(),
-            pos[0, i, :2],
+            (float(pos[0, i, 0]), float(pos[0, i, 1])),
             fontsize=7,
             color=c,
             xytext=(28 * np.cos(angle), 28 * np.sin(angle)),
@@ -291,7 +291,10 @@ def plot_uncertainty(
     if against not in ("time", "searches"):
         raise ValueError(f"against must be 'time' or 'searches', got {against!r}")
     ax = _axes(ax)
-    runs = [results] if hasattr(results, "mean_uncertainty") else list(results)
+    runs = cast(
+        "list[SearchResult]",
+        [results] if hasattr(results, "mean_uncertainty") else list(results),
+    )
     lines = []
     for res in runs:
         color, style = STRATEGY_STYLE.get(res.strategy, ("black", "-"))
@@ -353,7 +356,7 @@ def plot_phi(result: SearchResult, *, snapshot: int = -1, ax: Axes | None = None
     )
     out["colorbar"] = ax.figure.colorbar(out["image"], ax=ax, label="uncertainty φ", shrink=0.85)
     out["boundaries"] = ax.add_collection(
-        LineCollection(boundary_segments(grid, labels), colors="white", linewidths=0.7)
+        LineCollection(list(boundary_segments(grid, labels)), colors="white", linewidths=0.7)
     )
     colors = agent_colors(result.n_agents)
     out["agents"] = ax.scatter(pos[:, 0], pos[:, 1], c=colors, edgecolors="black", s=60, zorder=5)
@@ -444,6 +447,7 @@ def animate(
             f"{result.search_count[i]}  mean φ {result.mean_uncertainty[i]:.3f}"
         )
 
+    writer: animation.AbstractMovieWriter
     if fmt == "gif":
         writer = animation.PillowWriter(fps=fps)
     else:

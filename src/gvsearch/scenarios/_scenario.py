@@ -185,8 +185,8 @@ class RandomMixtureDensity(_Model):
         comps = [
             MixtureComponent(
                 mean=(grid.lower + rng.random(grid.ndim) * (grid.upper - grid.lower)).tolist(),
-                sigma=max(float(rng.uniform(*self.sigma)), 1e-6),
-                weight=float(rng.uniform(*self.weight)),
+                sigma=max(float(rng.uniform(self.sigma[0], self.sigma[1])), 1e-6),
+                weight=float(rng.uniform(self.weight[0], self.weight[1])),
             )
             for _ in range(self.components)
         ]
@@ -209,9 +209,16 @@ class GaussianSpec(_Model):
     k: Annotated[float, Field(gt=0.0, lt=1.0, allow_inf_nan=False)]
     alpha: Annotated[float, Field(gt=0.0, le=MAX_ALPHA, allow_inf_nan=False)]
     radius: PositiveFloat | None = None
+    shifted: bool = False
+
+    @model_validator(mode="after")
+    def _shift_needs_radius(self) -> GaussianSpec:
+        if self.shifted and self.radius is None:
+            raise ValueError("shifted = true needs a radius")
+        return self
 
     def build(self) -> Sensor:
-        return GaussianSensor(self.k, self.alpha, self.radius)
+        return GaussianSensor(self.k, self.alpha, self.radius, self.shifted)
 
 
 class QuadraticSpec(_Model):

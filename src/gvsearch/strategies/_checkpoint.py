@@ -59,7 +59,7 @@ def write_checkpoint(sim: Simulation, path: str | os.PathLike[str]) -> Path:
         **rec,
         **state,
     }
-    return atomic_write(path, lambda tmp: np.savez(tmp, **arrays))
+    return atomic_write(path, lambda tmp: np.savez(tmp, **arrays))  # type: ignore[arg-type]
 
 
 def _check(path: object, state: dict[str, Any], name: str, shape: tuple[int | None, ...]) -> None:

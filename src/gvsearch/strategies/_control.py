@@ -23,7 +23,7 @@ def _positive_number(name: str, value: object) -> float:
 
 def _per_agent(name: str, value: float | ArrayLike) -> float | tuple[float, ...]:
     if np.ndim(value) == 0:
-        return _positive_number(name, value)  # type: ignore[arg-type]
+        return _positive_number(name, value)
     return tuple(_positive_number(f"{name}[{i}]", v) for i, v in enumerate(np.ravel(value)))
 
 
@@ -162,4 +162,4 @@ def control_from_dict(data: dict[str, object]) -> ControlLaw:
     law = params.pop("law", None)
     if law not in _LAWS:
         raise ValueError(f"control law must be one of {sorted(_LAWS)}, got {law!r}")
-    return _LAWS[str(law)](**params)  # type: ignore[arg-type]
+    return _LAWS[str(law)](**params)

@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import warnings
 from dataclasses import dataclass, field
 from typing import Any, Literal, get_args
 
+import numpy as np
+
 from .._validate import check_number
 from ..core._backends import check_backend
-from ._control import ControlLaw, Proportional, control_from_dict
+from ._control import ConstantSpeed, ControlLaw, Proportional, control_from_dict
 from ._strategy import Strategy, make_strategy, strategy_from_dict
 
 __all__ = ["SAVE_PHI", "SavePhi", "SimulationOptions"]
@@ -83,6 +86,22 @@ class SimulationOptions:
                 f"save_phi must be 'none', 'searches' or 'all', got {self.save_phi!r}"
             )
         check_backend(self.backend)
+        self._warn_oscillation()
+
+    def _warn_oscillation(self) -> None:
+        # A constant-speed step longer than the slow-down disc's diameter jumps across it:
+        # the agent never settles at its centroid (HSDS would never search).
+        law = self.control
+        if isinstance(law, ConstantSpeed):
+            fastest = float(np.max(np.asarray(law.speed, dtype=np.float64)))
+            if fastest * self.dt >= 2 * law.slow_radius:
+                warnings.warn(
+                    f"constant-speed control with speed x dt = {fastest * self.dt:g} >= 2 x "
+                    f"slow_radius = {2 * law.slow_radius:g} oscillates around the centroid "
+                    "forever; lower the speed or dt, or raise slow_radius",
+                    RuntimeWarning,
+                    stacklevel=4,
+                )
 
     @property
     def n_steps_max(self) -> int:

@@ -234,6 +234,7 @@ class Simulation:
             backend=self.options.backend,
             workspace=self.workspace,
         )
+        assert res.phi is not None  # the simulation always passes its density
         self.phi = res.phi
         return res
 

@@ -66,7 +66,7 @@ class Strategy(ABC):
 
     def describe(self) -> dict[str, Any]:
         """The name and parameters, JSON-ready (inverse: :func:`strategy_from_dict`)."""
-        params = dataclasses.asdict(self) if dataclasses.is_dataclass(self) else {}
+        params: dict[str, Any] = dataclasses.asdict(self) if dataclasses.is_dataclass(self) else {}
         return {"name": self.name, **params}
 
 
