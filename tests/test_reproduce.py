@@ -36,12 +36,15 @@ def test_claims_are_measured_and_follow_the_parameters(tmp_path):
         "betacases.png",
         "trajfig.png",
         "densfig.png",
+        "sensor_range_fig.png",
+        "dns_step_illustrate.png",
     ):
         assert (tmp_path / "a" / name).is_file()
     with (tmp_path / "a" / "claims.csv").open() as fh:
         rows = list(csv.DictReader(fh))
     assert [r["id"] for r in rows] == [c.id for c in a]
     assert {r["holds"] for r in rows} <= {"true", "false"}
+    assert {r["kind"] for r in rows} == {"claim", "number", "illustration"}
     ids = {c.id for c in a}
     for needed in (
         "X.1.time",
@@ -50,8 +53,11 @@ def test_claims_are_measured_and_follow_the_parameters(tmp_path):
         "IV.E.nested",
         "IV.E.split",
         "IV.E.straight",
-        "X.1.load",
-        "X.inactive",
+        "X.1.smooth",
+        "IX.1.distance",
+        "X.1.hsds_steps",
+        "X.1.hcds_steps",
+        "IV.B.inactive",
     ):
         assert needed in ids
     readme = (tmp_path / "a" / "README.md").read_text()
@@ -60,8 +66,12 @@ def test_claims_are_measured_and_follow_the_parameters(tmp_path):
 
 def test_paper_claims_hold_at_the_papers_resolution(tmp_path):
     claims = reproduce(tmp_path / "r", cells=100)
-    failed = [c for c in claims if not c.holds]
+    failed = [c for c in claims if not c.holds and c.kind != "number"]
     assert not failed, failed
+    # The paper's reported step counts are compared, and a difference says why.
+    for c in claims:
+        if c.kind == "number" and not c.holds:
+            assert "differs:" in c.measured
 
 
 def test_reproduce_command(tmp_path):

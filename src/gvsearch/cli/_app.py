@@ -275,20 +275,29 @@ def reproduce(
     dpi: Annotated[int, typer.Option(help="Resolution of the figures.", min=20)] = 100,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress messages.")] = False,
 ) -> None:
-    """Regenerate the paper's experiments (Sections IV.E and X): partition, trajectory
-    and uncertainty figures, and claims.csv / claims.md checking each claim.
+    """Regenerate the paper's experiments (Sections IV.E, IX and X): partition,
+    trajectory, uncertainty, sensor-range and distance-against-time figures, and
+    claims.csv / claims.md checking each claim and comparing the numbers the paper
+    reports with this run's.
 
-    DIR is replaced as a whole once everything is written. Exits 1 if any claim does
-    not hold.
+    DIR is replaced as a whole once everything is written. Exits 1 if any claim of the
+    paper does not hold (a reported number that differs is listed, with the reason, but
+    is not a failure).
     """
     from ..paper._reproduce import reproduce as run_all
 
     _agg()
     say = None if quiet else lambda m: err.print(f"  {m}")
     claims = run_all(out, cells=cells, dpi=dpi, progress=say)
-    held = sum(c.holds for c in claims)
-    typer.echo(f"{held} of {len(claims)} claims hold; see {out / 'claims.md'}")
-    if held < len(claims):
+    own = [c for c in claims if c.kind != "number"]
+    numbers = [c for c in claims if c.kind == "number"]
+    held = sum(c.holds for c in own)
+    agree = sum(c.holds for c in numbers)
+    typer.echo(
+        f"{held} of {len(own)} claims hold, {agree} of {len(numbers)} of the paper's "
+        f"numbers agree; see {out / 'claims.md'}"
+    )
+    if held < len(own):
         raise typer.Exit(1)
 
 

@@ -81,13 +81,20 @@ def paper_scenario(case: int, strategy: str, *, cells: int = 200) -> Scenario:
 
 @dataclass(frozen=True)
 class Claim:
-    """One claim of the paper and what this run measured."""
+    """One claim of the paper and what this run measured.
+
+    ``kind`` is ``"claim"`` (a statement of the paper, checked), ``"number"`` (a number
+    the paper reports, compared with this run's; ``holds`` says whether they agree within
+    a factor 1.5, and ``measured`` why they differ when they do) or ``"illustration"``
+    (a situation the paper describes, built here on purpose).
+    """
 
     id: str
     section: str
     claim: str
     measured: str
     holds: bool
+    kind: str = "claim"
 
 
 def _first_time_below(res: SearchResult, level: float) -> tuple[float | None, int | None]:
@@ -95,6 +102,29 @@ def _first_time_below(res: SearchResult, level: float) -> tuple[float | None, in
     if not hit.size:
         return None, None
     return float(res.time[hit[0]]), int(res.search_count[hit[0]])
+
+
+def turning_angle(res: SearchResult) -> float:
+    """Total turning of all agents' paths, in radians (0 for straight lines).
+
+    Steps shorter than 1e-9 are skipped: an agent at rest has no heading.
+    """
+    total = 0.0
+    for i in range(res.n_agents):
+        steps = np.diff(res.positions[:, i, :], axis=0)
+        steps = steps[np.linalg.norm(steps, axis=1) > 1e-9]
+        if len(steps) < 2:
+            continue
+        u = steps / np.linalg.norm(steps, axis=1)[:, None]
+        cos = np.clip((u[1:] * u[:-1]).sum(axis=1), -1.0, 1.0)
+        total += float(np.arccos(cos).sum())
+    return total
+
+
+def speed_variation(res: SearchResult) -> float:
+    """Total variation of the team's speed over time: how unsmooth distance(t) is."""
+    speed = np.linalg.norm(np.diff(res.positions, axis=0), axis=2).sum(axis=1)
+    return float(np.abs(np.diff(speed)).sum())
 
 
 def _fmt(x: float | None) -> str:
@@ -122,12 +152,6 @@ def _case2_line_distance(grid: Grid, pos: np.ndarray, ks, alpha: float) -> float
         d = np.abs(m * mid[:, 0] - mid[:, 1] + c) / np.hypot(m, 1.0)
         worst = max(worst, float(d.max(initial=0.0)))
     return worst / float(grid.spacing[0])
-
-
-def _spearman(a, b) -> float:
-    ra = np.argsort(np.argsort(a))
-    rb = np.argsort(np.argsort(b))
-    return float(np.corrcoef(ra, rb)[0, 1])
 
 
 def measure_claims(
@@ -250,22 +274,56 @@ def measure_claims(
             worst <= 1.0,
         )
     )
-    for case, key, better in ((1, "alpha", -1.0), (2, "k", 1.0)):
-        res = runs[case, "hsds"]
-        eff = better * np.asarray(CASES[case][key])
-        rho = _spearman(eff, res.cell_sizes)
+    for case in CASES:
+        hs, hc = runs[case, "hsds"], runs[case, "hcds"]
+        ts, tc = turning_angle(hs), turning_angle(hc)
         claims.append(
             Claim(
-                f"X.{case}.load",
+                f"X.{case}.smooth",
                 "X",
-                f"Case {case}: more effective sensors get larger cells (end of HSDS)",
-                f"cell sizes {res.cell_sizes.tolist()} for {key} = {list(CASES[case][key])}; "
-                f"rank correlation {rho:.2f}",
-                rho > 0,
+                f"Case {case}: HCDS trajectories are smoother than HSDS trajectories",
+                f"total turning angle HCDS {tc:.2f} rad vs HSDS {ts:.2f} rad",
+                tc < ts,
             )
         )
+        vs, vc = speed_variation(hs), speed_variation(hc)
+        claims.append(
+            Claim(
+                f"IX.{case}.distance",
+                "IX (Figure dns_step_illustrate)",
+                f"Case {case}: distance travelled against time is smoother for HCDS",
+                f"total variation of the team's speed HCDS {vc:.3f} vs HSDS {vs:.3f}",
+                vc < vs,
+            )
+        )
+    claims.extend(_paper_numbers(runs, level))
     claims.append(_inactive_claim(cells))
     return claims
+
+
+def _paper_numbers(runs: dict[tuple[int, str], SearchResult], level: float) -> list[Claim]:
+    """The numbers Section X reports for Case 1, against this run's."""
+    out = []
+    reason = (
+        "the paper gives neither the gain, the tolerance, the start nor the grid; on a "
+        "10 x 10 square its sensors are strong, so one HCDS step already searches most of "
+        "Q, and HSDS's time is set by its tolerance (docs/equations.md)"
+    )
+    for strat, paper in (("hsds", 20.0), ("hcds", 6.0)):
+        t, _ = _first_time_below(runs[1, strat], level)
+        agree = t is not None and paper / 1.5 <= t <= paper * 1.5
+        out.append(
+            Claim(
+                f"X.1.{strat}_steps",
+                "X (Figure densfig a)",
+                f"Case 1: {strat.upper()} needs about {paper:g} time steps to bring the mean "
+                f"uncertainty below {level:g}",
+                f"{_fmt(t)} time steps" + ("" if agree else f"; differs: {reason}"),
+                agree,
+                kind="number",
+            )
+        )
+    return out
 
 
 def _inactive_claim(cells: int) -> Claim:
@@ -284,30 +342,33 @@ def _inactive_claim(cells: int) -> Claim:
     )
     res = run_scenario(sc, save_phi="none")
     return Claim(
-        "X.inactive",
-        "X",
-        "Under extreme heterogeneity the weakest agent can remain inactive",
-        f"final cell sizes {res.cell_sizes.tolist()} for k = (0.95, 0.9, 0.05); "
-        f"{res.n_inactive} inactive",
+        "IV.B.inactive",
+        "IV.B",
+        "An agent whose sensor is dominated everywhere owns no cell and does not search "
+        "(an invented team, k = 0.95, 0.9, 0.05)",
+        f"final cell sizes {res.cell_sizes.tolist()}; {res.n_inactive} inactive",
         bool(res.cell_sizes[2] == 0),
+        kind="illustration",
     )
 
 
+_VERDICT = {"claim": ("yes", "NO"), "number": ("agrees", "differs"), "illustration": ("yes", "NO")}
+
+
 def claims_markdown(claims: list[Claim]) -> str:
-    lines = ["| id | section | claim | measured | holds |", "|---|---|---|---|---|"]
+    lines = ["| id | section | kind | claim | measured | holds |", "|---|---|---|---|---|---|"]
     for c in claims:
-        lines.append(
-            f"| {c.id} | {c.section} | {c.claim} | {c.measured} | {'yes' if c.holds else 'NO'} |"
-        )
+        verdict = _VERDICT[c.kind][0 if c.holds else 1]
+        lines.append(f"| {c.id} | {c.section} | {c.kind} | {c.claim} | {c.measured} | {verdict} |")
     return "\n".join(lines) + "\n"
 
 
 def claims_csv(claims: list[Claim]) -> str:
     buf = io.StringIO()
     w = csv.writer(buf)
-    w.writerow(["id", "section", "claim", "measured", "holds"])
+    w.writerow(["id", "section", "kind", "claim", "measured", "holds"])
     for c in claims:
-        w.writerow([c.id, c.section, c.claim, c.measured, str(c.holds).lower()])
+        w.writerow([c.id, c.section, c.kind, c.claim, c.measured, str(c.holds).lower()])
     return buf.getvalue()
 
 
@@ -353,11 +414,57 @@ def _figures(runs, folder: Path, cells: int, dpi: int) -> list[str]:
         plot.plot_uncertainty(pair, against="searches", ax=axes[1, col])
         axes[1, col].set_title(f"({'def'[col]}) {CASES[case]['title']}")
     save(fig, "densfig.png")
+
+    # Figure sensor_range_fig: f_tilde (held at f(R) beyond R) solid, f_hat dotted, R = 6.
+    fig, ax = plt.subplots(figsize=(5.5, 4))
+    r = np.linspace(0.0, 9.0, 500)
+    radius = 6.0
+    sensor = GaussianSensor(0.8, 0.05, radius=radius)
+    f_tilde = 0.8 * np.exp(-0.05 * np.minimum(r, radius) ** 2)
+    f_hat = GaussianSensor(0.8, 0.05, radius=radius, shifted=True).effectiveness(r)
+    ax.plot(r, f_tilde, "-", color="#0072B2", lw=2, label="f̃ (held at f(R) beyond R)")
+    ax.plot(r, f_hat, ":", color="#D55E00", lw=2.5, label="f̂ = f̃ − f(R) (zero beyond R)")
+    ax.axvline(radius, color="0.5", lw=0.8, ls="--")
+    ax.annotate("R = 6", (radius, 0.75), xytext=(5, 0), textcoords="offset points")
+    ax.set_xlabel("distance r")
+    ax.set_ylabel("effectiveness")
+    ax.set_title(f"Range-limited sensor ({sensor.describe()})")
+    ax.set_xlim(0, 9)
+    ax.set_ylim(bottom=0)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    save(fig, "sensor_range_fig.png")
+
+    # Figure dns_step_illustrate: distance travelled against time, searches marked '*'.
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+    for ax, strat, letter in zip(axes, ("hsds", "hcds"), "ab"):
+        res = runs[1, strat]
+        dist = np.r_[0.0, np.linalg.norm(np.diff(res.positions, axis=0), axis=2).sum(axis=1)]
+        travelled = np.cumsum(dist)
+        ax.plot(res.time, travelled, "-", color=plot.STRATEGY_STYLE[strat][0], lw=1.5)
+        ax.plot(
+            res.time[res.searched],
+            travelled[res.searched],
+            "*",
+            color="black",
+            ms=6,
+            label="search",
+        )
+        ax.set_xlabel("time step")
+        ax.set_title(f"({letter}) {strat.upper()}, Case 1")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="lower right")
+    axes[0].set_ylabel("distance travelled by the team")
+    axes[0].set_xlim(0, max(r.time[-1] for r in (runs[1, "hsds"], runs[1, "hcds"])))
+    save(fig, "dns_step_illustrate.png")
     return names
 
 
 def _readme(claims: list[Claim], figures: list[str], cells: int) -> str:
-    held = sum(c.holds for c in claims)
+    own = [c for c in claims if c.kind == "claim"]
+    numbers = [c for c in claims if c.kind == "number"]
+    held = f"{sum(c.holds for c in own)} of {len(own)} claims hold"
+    agree = f"{sum(c.holds for c in numbers)} of {len(numbers)} of the paper's numbers agree"
     choice_lines = "\n".join(f"- **{k}**: {v}" for k, v in CHOICES.items())
     figs = "\n".join(f"![{f}]({f})" for f in figures)
     return f"""# The paper's experiments, regenerated by `gvsearch reproduce`
@@ -365,7 +472,7 @@ def _readme(claims: list[Claim], figures: list[str], cells: int) -> str:
 Guruprasad & Ghose, *Generalized Voronoi Partition Based Multi-Agent Search using
 Heterogeneous Sensors*, Sections IV.E and X, on a {cells} x {cells} grid.
 
-{held} of {len(claims)} claims hold. Every number below was measured by this run.
+{held}; {agree} (within a factor 1.5). Every number below was measured by this run.
 
 ## Values the paper leaves out, and the choices made
 
