@@ -10,7 +10,8 @@ from typer.testing import CliRunner
 import gvsearch as gv
 from gvsearch.cli import app
 
-EXAMPLES = sorted((Path(__file__).parent.parent / "examples").glob("*.toml"))
+EXAMPLE_DIR = Path(__file__).parent.parent / "examples"
+EXAMPLES = sorted(EXAMPLE_DIR.glob("*.toml"))
 runner = CliRunner()
 
 
@@ -33,6 +34,7 @@ def test_run_writes_every_output(example, tmp_path):
     out = tmp_path / "out"
     r = runner.invoke(app, ["run", str(scen), "--out", str(out), "--quiet"])
     assert r.exit_code == 0, r.output
+    assert f"Results in {out}/" in r.stdout  # --quiet keeps the summary line, on stdout
     names = {p.name for p in out.iterdir()}
     assert {
         "summary.json",
@@ -146,3 +148,21 @@ def test_help_describes_every_command():
         assert cmd in r.output
         h = runner.invoke(app, [cmd, "--help"])
         assert h.exit_code == 0 and "Usage" in h.output
+
+
+def test_version_directory_and_sweep_validation(tmp_path):
+    r = runner.invoke(app, ["--version"])
+    assert r.exit_code == 0 and r.output.strip() == f"gvsearch {gv.__version__}"
+    r = runner.invoke(app, ["validate", str(EXAMPLE_DIR / "sweeps" / "strategies.toml")])
+    assert r.exit_code == 0 and "valid sweep — 80 runs" in r.output
+    r = runner.invoke(app, ["run", str(EXAMPLE_DIR), "--out", str(tmp_path / "o")])
+    assert r.exit_code == 2 and "is a directory" in r.output
+    assert not (tmp_path / "o").exists()
+
+
+def test_unknown_keys_get_a_suggestion(tmp_path):
+    bad = tmp_path / "bad.toml"
+    text = (EXAMPLE_DIR / "paper_case1_hcds.toml").read_text().replace("gain =", "gian =")
+    bad.write_text(text)
+    r = CliRunner().invoke(app, ["validate", str(bad)])
+    assert r.exit_code == 2 and "control.gian: unknown key (did you mean `gain`?)" in r.output

@@ -36,3 +36,9 @@ def test_save_and_load_round_trip(result, tmp_path):
         np.testing.assert_array_equal(getattr(back, name), getattr(result, name))
     assert back.sensors == result.sensors
     assert back.summary() == result.summary()
+
+
+def test_repr_is_one_short_line(result):
+    text = repr(result)
+    assert "\n" not in text and len(text) < 160
+    assert text.startswith("<SearchResult HCDS: 2 agents on a 40x40 grid")

@@ -235,3 +235,23 @@ def test_an_existing_scheduler_is_used(tmp_path):
         assert len(cluster.scheduler.task_prefixes) > 0  # the work went through it
     local = sweep(s, tmp_path / "local", workers=1)
     assert _key(read_runs(tmp_path / "o")).equals(_key(local))
+
+
+def _sweep_in_a_child(path):
+    import gvsearch as gv
+
+    try:
+        gv.sweep(path, path + ".out")
+    except gv.SweepError as exc:
+        return str(exc)
+    return "no error"
+
+
+def test_a_sweep_started_inside_a_worker_says_to_guard_the_script(tmp_path):
+    import multiprocessing
+
+    path = spec(tmp_path)
+    with multiprocessing.get_context("spawn").Pool(1) as pool:
+        message = pool.apply(_sweep_in_a_child, (str(path),))
+    assert 'if __name__ == "__main__":' in message
+    assert not (tmp_path / (path.name + ".out")).exists()

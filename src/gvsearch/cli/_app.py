@@ -89,7 +89,9 @@ def run(
     out: Annotated[
         Path | None, typer.Option("--out", "-o", help="Folder to write results into.")
     ] = None,
-    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+    quiet: Annotated[
+        bool, typer.Option("--quiet", "-q", help="No progress bar (the summary line stays).")
+    ] = False,
     overwrite: Annotated[
         bool, typer.Option("--overwrite", help="Replace OUT if it already holds files.")
     ] = False,
@@ -176,26 +178,42 @@ def run(
         if bar is not None:
             bar.close()
     s = result.summary()
-    if not quiet:
-        reached = (
-            f"target {s['target']:g} reached at t = {s['time_to_target']:g} after "
-            f"{s['searches_to_target']} searches"
-            if s["reached_target"]
-            else f"target {s['target']:g} not reached"
-        )
-        err.print(
-            f"{s['strategy'].upper()}: {s['time_steps']} steps, {s['n_searches']} searches, "
-            f"final mean uncertainty {s['final_mean_uncertainty']:.4g}; {reached}. "
-            f"Results in {out}/",
-            highlight=False,
-        )
+    reached = (
+        f"target {s['target']:g} reached at t = {s['time_to_target']:g} after "
+        f"{s['searches_to_target']} searches"
+        if s["reached_target"]
+        else f"target {s['target']:g} not reached"
+    )
+    # The result goes to stdout (even with --quiet); progress and diagnostics to stderr.
+    typer.echo(
+        f"{s['strategy'].upper()}: {s['time_steps']} steps, {s['n_searches']} searches, "
+        f"final mean uncertainty {s['final_mean_uncertainty']:.4g}; {reached}. "
+        f"Results in {out}/"
+    )
 
 
 @app.command()
 def validate(
-    scenario: Annotated[Path, typer.Argument(help="Scenario TOML file.")],
+    scenario: Annotated[Path, typer.Argument(help="Scenario or sweep TOML file.")],
 ) -> None:
-    """Check a scenario file without running it; exits non-zero naming every bad key."""
+    """Check a scenario file, or a sweep file (one with a [sweep] table) and every
+    scenario it builds, without running anything; exits 2 naming every bad key.
+    """
+    from ..scenarios._scenario import read_toml
+
+    try:
+        is_sweep = "sweep" in read_toml(scenario, "scenario", ScenarioError)
+    except ScenarioError as exc:
+        _fail(str(exc), code=2)
+    if is_sweep:
+        from ..studies._sweep import SweepError, load_sweep
+
+        try:
+            runs = load_sweep(scenario)
+        except SweepError as exc:
+            _fail(f"{scenario}:\n{exc}", code=2)
+        typer.echo(f"{scenario}: valid sweep — {len(runs)} runs")
+        return
     try:
         sc = load_scenario(scenario)
     except ScenarioError as exc:
@@ -364,6 +382,27 @@ def bench(
         typer.echo(f"{key}: {value}")
     typer.echo(TABLE_HEADER)
     run_benchmarks(repeat=repeat, quick=quick, example=startup, report=typer.echo)
+
+
+def _version(value: bool) -> None:
+    if value:
+        from .. import __version__
+
+        typer.echo(f"gvsearch {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _options(
+    version: Annotated[
+        bool,
+        typer.Option(
+            "--version", callback=_version, is_eager=True, help="Print the version and exit."
+        ),
+    ] = False,
+) -> None:
+    """Plan and simulate multi-agent searches with heterogeneous sensors (generalized
+    Voronoi partitions, HSDS and HCDS)."""
 
 
 def main() -> None:

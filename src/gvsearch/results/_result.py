@@ -82,6 +82,14 @@ class SearchResult:
     settings: dict[str, Any] = field(default_factory=dict)
     mask: NDArray[np.bool_] | None = None
 
+    def __repr__(self) -> str:
+        grid = "x".join(map(str, self.grid.shape))
+        return (
+            f"<SearchResult {self.strategy.upper()}: {self.n_agents} agents on a {grid} grid, "
+            f"{self.n_steps} steps, {self.n_searches} searches, mean uncertainty "
+            f"{self.mean_uncertainty[0]:.4g} -> {self.mean_uncertainty[-1]:.4g}>"
+        )
+
     # ------------------------------------------------------------------ metrics
 
     @property

@@ -8,9 +8,11 @@ every problem is reported as a :class:`ScenarioError` naming the key path and va
 
 from __future__ import annotations
 
+import difflib
 import math
 import os
 import re
+import reprlib
 import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -557,6 +559,26 @@ def _key_path(loc: tuple[Any, ...]) -> str:
     return out
 
 
+# Values in messages: short, so a bad table is quoted by its start, not in full.
+_SHORT = reprlib.Repr()
+_SHORT.maxstring, _SHORT.maxother, _SHORT.maxlevel, _SHORT.maxdict, _SHORT.maxlist = (
+    40,
+    40,
+    2,
+    3,
+    4,
+)
+
+
+def _known_keys() -> set[str]:
+    """Every key any scenario table accepts (for 'did you mean' hints)."""
+    keys: set[str] = set()
+    for obj in globals().values():
+        if isinstance(obj, type) and issubclass(obj, BaseModel) and obj is not BaseModel:
+            keys.update(obj.model_fields)
+    return keys
+
+
 def format_validation_error(exc: ValidationError) -> str:
     """One line per problem: ``key.path: what is wrong (got value)``."""
     lines = []
@@ -565,11 +587,15 @@ def format_validation_error(exc: ValidationError) -> str:
         msg = err["msg"].removeprefix("Value error, ")
         if err["type"] == "extra_forbidden":
             msg = "unknown key"
+            name = str(err["loc"][-1]) if err["loc"] else ""
+            close = difflib.get_close_matches(name, sorted(_known_keys()), n=1, cutoff=0.7)
+            if close:
+                msg += f" (did you mean `{close[0]}`?)"
         elif err["type"] == "missing":
             msg = "required key is missing"
         text = f"{key}: {msg}" if key else msg
         if err["type"] not in ("value_error", "missing", "assertion_error") and "input" in err:
-            text += f" (got {err['input']!r})"
+            text += f" (got {_SHORT.repr(err['input'])})"
         lines.append(text)
     return "\n".join(dict.fromkeys(lines))
 

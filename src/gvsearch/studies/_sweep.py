@@ -472,12 +472,22 @@ def sweep(
         On a bad sweep file (nothing is written), or when ``out`` already holds runs
         and ``resume`` is False.
     """
+    import multiprocessing
 
+    if multiprocessing.parent_process() is not None:
+        # Worker processes start by re-importing the user's script: an unguarded call
+        # would start a sweep inside every worker.
+        raise SweepError(
+            "gvsearch.sweep was called while a worker process was starting: in a script, "
+            'call it under `if __name__ == "__main__":` (see docs/sweeps.md)'
+        )
     runs = load_sweep(spec)
     out = Path(out)
     existing = read_runs(out)
     if len(existing) and not resume:
-        raise SweepError(f"{out} already holds {len(existing)} runs; pass --resume to continue")
+        raise SweepError(
+            f"{out} already holds {len(existing)} runs; resume them (--resume on the command line)"
+        )
     done_ids = set(existing["run_id"]) if len(existing) else set()
     todo = [r for r in runs if r.run_id not in done_ids]
     skipped = len(runs) - len(todo)
