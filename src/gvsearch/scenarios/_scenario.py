@@ -8,9 +8,11 @@ every problem is reported as a :class:`ScenarioError` naming the key path and va
 
 from __future__ import annotations
 
+import difflib
 import math
 import os
 import re
+import reprlib
 import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -33,11 +35,12 @@ from pydantic import (
     model_validator,
 )
 
-from ..core._sensors import GaussianSensor, QuadraticSensor, Sensor
+from ..core._backends import Backend
+from ..core._sensors import MAX_ALPHA, GaussianSensor, QuadraticSensor, Sensor
 from ..space._domain import Domain
 from ..space._grid import Grid
 from ..strategies._control import ConstantSpeed, ControlLaw, Proportional, Saturated
-from ..strategies._options import SimulationOptions
+from ..strategies._options import SavePhi, SimulationOptions
 from ..strategies._simulation import Simulation
 from ._areas import (
     AreaSpec,
@@ -197,8 +200,8 @@ class RandomMixtureDensity(_Model):
         comps = [
             MixtureComponent(
                 mean=(grid.lower + rng.random(grid.ndim) * (grid.upper - grid.lower)).tolist(),
-                sigma=max(float(rng.uniform(*self.sigma)), 1e-6),
-                weight=float(rng.uniform(*self.weight)),
+                sigma=max(float(rng.uniform(self.sigma[0], self.sigma[1])), 1e-6),
+                weight=float(rng.uniform(self.weight[0], self.weight[1])),
             )
             for _ in range(self.components)
         ]
@@ -226,9 +229,16 @@ class GaussianSpec(_Model):
 
     kind: Literal["gaussian"]
     k: Annotated[float, Field(gt=0.0, lt=1.0, allow_inf_nan=False)]
-    alpha: Annotated[float, Field(gt=0.0, le=1e100, allow_inf_nan=False)] | None = None
+    alpha: Annotated[float, Field(gt=0.0, le=MAX_ALPHA, allow_inf_nan=False)] | None = None
     radius: PositiveFloat | None = None
+    shifted: bool = False
     half_range: PositiveFloat | None = None
+
+    @model_validator(mode="after")
+    def _shift_needs_radius(self) -> GaussianSpec:
+        if self.shifted and self.radius is None:
+            raise ValueError("shifted = true needs a radius")
+        return self
 
     @model_validator(mode="after")
     def _one_reach(self) -> GaussianSpec:
@@ -238,9 +248,11 @@ class GaussianSpec(_Model):
 
     def build(self) -> Sensor:
         if self.half_range is not None:
-            h = self.half_range
-            return GaussianSensor.from_range(k=self.k, half_range=h, radius=self.radius)
-        return GaussianSensor(self.k, self.alpha, self.radius)  # type: ignore[arg-type]
+            h, r = self.half_range, self.radius
+            return GaussianSensor.from_range(
+                k=self.k, half_range=h, radius=r, shifted=self.shifted
+            )
+        return GaussianSensor(self.k, self.alpha, self.radius, self.shifted)  # type: ignore[arg-type]
 
 
 class QuadraticSpec(_Model):
@@ -354,7 +366,7 @@ class ControlSpec(_Model):
 class OutputSpec(_Model):
     """What ``gvsearch run`` keeps."""
 
-    save_phi: Literal["none", "searches", "all"] = "searches"
+    save_phi: SavePhi = "searches"
     figures: bool = True
 
 
@@ -370,7 +382,7 @@ class Scenario(_Model):
     strategy: StrategySpec
     control: ControlSpec = ControlSpec()
     output: OutputSpec = OutputSpec()
-    backend: Literal["numba", "numpy"] = "numba"
+    backend: Backend = "numba"
     _base_dir: Path = PrivateAttr(default_factory=Path.cwd)
     # load_scenario builds the density to validate it; keep it for the run.
     _density: NDArray[np.float64] | None = PrivateAttr(default=None)
@@ -606,6 +618,26 @@ def _key_path(loc: tuple[Any, ...]) -> str:
     return out
 
 
+# Values in messages: short, so a bad table is quoted by its start, not in full.
+_SHORT = reprlib.Repr()
+_SHORT.maxstring, _SHORT.maxother, _SHORT.maxlevel, _SHORT.maxdict, _SHORT.maxlist = (
+    40,
+    40,
+    2,
+    3,
+    4,
+)
+
+
+def _known_keys() -> set[str]:
+    """Every key any scenario table accepts (for 'did you mean' hints)."""
+    keys: set[str] = set()
+    for obj in globals().values():
+        if isinstance(obj, type) and issubclass(obj, BaseModel) and obj is not BaseModel:
+            keys.update(obj.model_fields)
+    return keys
+
+
 def format_validation_error(exc: ValidationError) -> str:
     """One line per problem: ``key.path: what is wrong (got value)``."""
     lines = []
@@ -614,11 +646,15 @@ def format_validation_error(exc: ValidationError) -> str:
         msg = err["msg"].removeprefix("Value error, ")
         if err["type"] == "extra_forbidden":
             msg = "unknown key"
+            name = str(err["loc"][-1]) if err["loc"] else ""
+            close = difflib.get_close_matches(name, sorted(_known_keys()), n=1, cutoff=0.7)
+            if close:
+                msg += f" (did you mean `{close[0]}`?)"
         elif err["type"] == "missing":
             msg = "required key is missing"
         text = f"{key}: {msg}" if key else msg
         if err["type"] not in ("value_error", "missing", "assertion_error") and "input" in err:
-            text += f" (got {err['input']!r})"
+            text += f" (got {_SHORT.repr(err['input'])})"
         lines.append(text)
     return "\n".join(dict.fromkeys(lines))
 
