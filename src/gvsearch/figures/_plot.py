@@ -134,7 +134,7 @@ def _area_outline(
     padded = Grid(grid.lower - h, grid.upper + h, (grid.shape[0] + 2, grid.shape[1] + 2))
     ax.add_collection(
         LineCollection(
-            boundary_segments(padded, np.pad(mask, 1).astype(np.int8)),
+            list(boundary_segments(padded, np.pad(mask, 1).astype(np.int8))),
             colors="black",
             linewidths=1.0,
             zorder=4,
