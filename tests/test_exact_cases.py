@@ -29,8 +29,7 @@ def test_exact_ties_go_to_the_lowest_index_on_every_backend(ndim, kind, backend)
     # Unit cells, centres at k + 0.5; identical sensors at x = 2 and x = 7 (and on a
     # centre in the other axes): the centres at x = 4.5 are exactly 2.5 from both, so
     # every one of them is an exact tie, bit for bit.
-    n = 9 if ndim == 2 else 9
-    grid = gv.Grid([0.0] * ndim, [float(n)] * ndim, (n,) * ndim)
+    grid = gv.Grid([0.0] * ndim, [9.0] * ndim, (9,) * ndim)
     a, b = [4.5] * ndim, [4.5] * ndim
     a[0], b[0] = 2.0, 7.0
     sensor = gv.GaussianSensor(0.7, 0.25) if kind == "gaussian" else gv.QuadraticSensor()
