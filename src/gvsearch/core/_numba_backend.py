@@ -6,14 +6,35 @@ grids, teams or workspaces; this adapter is the one place that builds them.
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 from numpy.typing import NDArray
 
 from ..space._grid import Grid
 from . import config
-from ._team import OUTSIDE, Team, Workspace
+from ._team import Team, Workspace
 
 __all__ = ["numba_pass"]
+
+def _read_only(a: NDArray, shape: tuple[int, ...]) -> NDArray:
+    # One array type for every input the kernel only reads, whatever the caller's flags:
+    # each distinct type would be a separate compilation of the whole kernel.
+    view = np.ascontiguousarray(a).reshape(shape).view()
+    view.flags.writeable = False
+    return view
+
+
+_NOTHING = _read_only(np.zeros((1, 1, 1)), (1, 1, 1))
+_NO_OUTPUT = np.zeros((1, 1, 1))  # never written: the kernel writes it only when searching
+_NO_MASK = _read_only(np.zeros((1, 1, 1), dtype=np.uint8), (1, 1, 1))
+_FLAT = _read_only(np.zeros(1), (1,))
+
+
+@lru_cache(maxsize=16)
+def _sizes(sizes: tuple[int, int, int]) -> NDArray[np.int64]:
+    # Cached: building small arrays is a measurable part of a pass on a small grid.
+    return _read_only(np.array(sizes, dtype=np.int64), (3,))
 
 
 def numba_pass(
@@ -27,56 +48,54 @@ def numba_pass(
 ):
     """The fused, pruned pass; same outputs as :func:`numpy_pass`.
 
-    Cells outside ``mask`` hold zero density (the callers restrict it), so they add
-    nothing to any sum; they are relabelled :data:`OUTSIDE` after the kernel.
+    Cells outside ``mask`` are labelled :data:`OUTSIDE` by the kernel and count in no
+    sum; their density is passed through unchanged (the callers set it to zero).
     """
     import numba
 
-    from ._numba_kernel import fused_pass
+    from ._numba_kernel import fused_pass, fused_pass_serial
 
-    if config.NUM_THREADS is not None:
-        numba.set_num_threads(config.NUM_THREADS)
     n, d = pos.shape
-    pad = 3 - d
-    shape3 = tuple(grid.shape + (1,) * pad)
-    tile = np.array(config.TILE_2D if d == 2 else config.TILE_3D, dtype=np.int64)
-    block = np.array(config.BLOCK_2D if d == 2 else config.BLOCK_3D, dtype=np.int64)
-    pos3 = np.ascontiguousarray(np.concatenate([pos, np.zeros((n, pad))], axis=1))
+    shape3 = grid.shape + (1,) * (3 - d)
+    if d == 3:
+        pos3 = np.ascontiguousarray(pos)
+    else:
+        pos3 = np.zeros((n, 3))
+        pos3[:, :d] = pos
     assert team.compiled is not None  # the registry sends only compiled teams here
-    kind, pa, pb, r2max = team.compiled
     if ws is None:
         ws = Workspace(grid)
     labels = ws.labels.reshape(shape3)
     value = ws.value.reshape(shape3)
     has_phi = phi is not None
-    phi3 = phi.reshape(shape3) if phi is not None else np.zeros((1, 1, 1))
-    phi_out = ws.phi_out(phi).reshape(shape3) if do_search and has_phi else np.zeros((1, 1, 1))
-    flat = np.zeros(1)
-    flat.flags.writeable = False  # the same array type as the grid's read-only axes
-    axes = [*grid.axes, flat][:3]
-    s0, s1, h_sum = fused_pass(
-        *axes,
-        tile,
-        block,
-        pos3,
-        kind,
-        pa,
-        pb,
-        r2max,
-        team.log_space,
-        phi3,
-        has_phi,  # centroid sums need a density
-        do_search and has_phi,
-        labels,
-        value,
-        phi_out,
-        config.CHUNKS_PER_THREAD * numba.get_num_threads(),
+    searching = do_search and has_phi
+    phi3 = _NOTHING if phi is None else _read_only(phi, shape3)
+    phi_out = ws.phi_out(phi).reshape(shape3) if searching else _NO_OUTPUT
+    # A bool array is already 0/1 bytes: reading it as uint8 copies nothing.
+    mask3 = _NO_MASK if mask is None else _read_only(mask.view(np.uint8), shape3)
+    tile = _sizes(config.TILE_2D if d == 2 else config.TILE_3D)
+    block = _sizes(config.BLOCK_2D if d == 2 else config.BLOCK_3D)
+    geom = (*grid.axes, _FLAT)[:3] + (tile, block, d == 2)
+    fields = (phi3, labels, value, phi_out, mask3)
+    flags = (team.log_space, has_phi, searching, mask is not None)
+    if grid.n_cells < config.PARALLEL_MIN_CELLS:
+        s0, s1, h_sum = fused_pass_serial(geom, (pos3, *team.compiled), fields, flags)
+    else:
+        if config.NUM_THREADS is not None:
+            numba.set_num_threads(config.NUM_THREADS)
+        s0, s1, h_sum = fused_pass(
+            geom,
+            (pos3, *team.compiled),
+            fields,
+            flags,
+            config.CHUNKS_PER_THREAD * numba.get_num_threads(),
+        )
+    out_phi = phi_out.reshape(grid.shape) if searching else phi
+    return (
+        labels.reshape(grid.shape),
+        value.reshape(grid.shape),
+        out_phi,
+        s0,
+        np.ascontiguousarray(s1[:, :d]),
+        float(h_sum),
     )
-    labels2 = labels.reshape(grid.shape)
-    value2 = value.reshape(grid.shape)
-    if mask is not None:
-        outside = ~mask
-        labels2[outside] = OUTSIDE
-        value2[outside] = 0.0
-    out_phi = phi_out.reshape(grid.shape) if do_search else phi
-    return labels2, value2, out_phi, s0, np.ascontiguousarray(s1[:, :d]), float(h_sum)

@@ -17,6 +17,10 @@ BLOCK_3D: tuple[int, int, int] = (4, 4, 4)
 #: Independent partial sums per numba thread: a few per thread balance uneven blocks.
 CHUNKS_PER_THREAD: int = 4
 
+#: Grids with fewer cells run the compiled kernel on the calling thread: below this,
+#: waking numba's threads costs more than they save (and far more on a busy machine).
+PARALLEL_MIN_CELLS: int = 1 << 16
+
 #: Threads of the compiled kernel; None keeps numba's default (one per core).
 NUM_THREADS: int | None = None
 
