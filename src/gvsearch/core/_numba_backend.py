@@ -17,6 +17,7 @@ from ._team import Team, Workspace
 
 __all__ = ["numba_pass"]
 
+
 def _read_only(a: NDArray, shape: tuple[int, ...]) -> NDArray:
     # One array type for every input the kernel only reads, whatever the caller's flags:
     # each distinct type would be a separate compilation of the whole kernel.
