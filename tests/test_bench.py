@@ -1,20 +1,34 @@
-"""The benchmark code runs (a smoke test: no timing is asserted anywhere)."""
+"""The benchmark code runs and judges its targets (no timing is asserted anywhere)."""
 
 from typer.testing import CliRunner
 
-from gvsearch.bench import TABLE_HEADER, format_row, machine, run_benchmarks
+from gvsearch.bench import TABLE_HEADER, BenchRow, Target, format_row, machine, run_benchmarks
 from gvsearch.cli import app
 
 
 def test_quick_benchmarks_produce_a_table():
     lines = []
     rows = run_benchmarks(repeat=1, quick=True, report=lines.append)
-    assert len(rows) == 4 and len(lines) == 4
+    assert len(rows) == len(lines) == 6
     assert all(r.median_ms > 0 for r in rows)
-    assert rows[0].baseline == "numpy reference" and rows[0].ratio is not None
-    assert format_row(rows[0]).startswith("| 2-D pass")
-    assert TABLE_HEADER.count("|") == 14
+    masked = next(r for r in rows if r.case.startswith("masked"))
+    assert masked.ratio is not None and masked.passed is not None
+    # The quick mode skips the slow baselines: no speed-up, no verdict for Lloyd.
+    lloyd = rows[-1]
+    assert lloyd.ratio is None and lloyd.passed is None
+    assert all(line.count("|") == 8 for line in lines)
+    assert TABLE_HEADER.splitlines()[0].count("|") == 8
     assert {"cpu", "cores", "numba threads"} <= set(machine())
+
+
+def test_rows_judge_their_targets_and_print_one_decimal():
+    fast = BenchRow("a", 2.0, "numpy", 1.0, Target("speedup", 0.4))
+    assert format_row(fast).split("|")[5].strip() == "0.5x" and fast.passed
+    slow = BenchRow("b", 50.0, "numpy", 1.0, Target("speedup", 0.4))
+    assert "0.02x" in format_row(slow) and "FAIL" in format_row(slow)
+    assert BenchRow("c", 4.0, target=Target("ms", 5.0)).passed
+    assert BenchRow("d", 6.0, target=Target("ms", 5.0)).passed is False
+    assert BenchRow("e", 6.0).passed is None and "| - |" in format_row(BenchRow("e", 6.0))
 
 
 def test_bench_command_help():

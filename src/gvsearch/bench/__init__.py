@@ -1,5 +1,21 @@
-"""The benchmarks behind ``gvsearch bench``: the kernel against its baselines."""
+"""The benchmarks behind ``gvsearch bench``: the kernel against its targets and baselines."""
 
-from ._bench import TABLE_HEADER, BenchRow, format_row, machine, run_benchmarks
+from ._bench import (
+    TABLE_HEADER,
+    BenchRow,
+    Target,
+    format_row,
+    load_warning,
+    machine,
+    run_benchmarks,
+)
 
-__all__ = ["TABLE_HEADER", "BenchRow", "format_row", "machine", "run_benchmarks"]
+__all__ = [
+    "TABLE_HEADER",
+    "BenchRow",
+    "Target",
+    "format_row",
+    "load_warning",
+    "machine",
+    "run_benchmarks",
+]

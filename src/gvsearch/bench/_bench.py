@@ -1,19 +1,23 @@
-"""Benchmarks of the partition kernel against the baselines users would otherwise pick.
+"""Benchmarks of the partition kernel against its targets and the baselines users would
+otherwise pick.
 
 Run by hand (``gvsearch bench`` or ``python benchmarks/bench.py``), never from the
-test suite. Every ratio compares timings measured in this same process.
+test suite. Every ratio compares timings measured in this same process, interleaved
+call by call where two timings are compared, so that a machine whose load changes
+while the benchmark runs slows both sides alike.
 """
 
 from __future__ import annotations
 
 import os
 import platform
+import re
 import shutil
 import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -21,27 +25,65 @@ import numpy as np
 
 from ..core._partition import Team, Workspace, evaluate
 from ..core._sensors import GaussianSensor, QuadraticSensor
-from ..space._domain import Box
+from ..space._domain import Box, Domain
 from ..space._grid import Grid
 
-__all__ = ["BenchRow", "machine", "run_benchmarks"]
+__all__ = [
+    "TABLE_HEADER",
+    "BenchRow",
+    "Target",
+    "format_row",
+    "load_warning",
+    "machine",
+    "run_benchmarks",
+]
+
+
+@dataclass(frozen=True)
+class Target:
+    """A goal for one row: a time at most ``value`` ms (``kind="ms"``) or a speed-up
+    (baseline time over gvsearch's) of at least ``value`` (``kind="speedup"``)."""
+
+    kind: str
+    value: float
+    text: str | None = None  # how the table states it, when not in those terms
+
+    def describe(self) -> str:
+        if self.text is not None:
+            return self.text
+        if self.kind == "ms":
+            return f"<= {_ms(self.value)} ms"
+        return f">= {self.value:.1f}x"
+
+    def met(self, row: BenchRow) -> bool | None:
+        if self.kind == "ms":
+            return row.median_ms <= self.value
+        return None if row.ratio is None else row.ratio >= self.value
 
 
 @dataclass
 class BenchRow:
+    """One line of the table: gvsearch's median, its baseline's and the target."""
+
     case: str
     median_ms: float
-    baseline: str
-    baseline_ms: float | None
-    target: str
+    baseline: str = "-"
+    baseline_ms: float | None = None
+    target: Target | None = None
 
     @property
     def ratio(self) -> float | None:
+        """Speed-up: baseline time over gvsearch's."""
         return None if self.baseline_ms is None else self.baseline_ms / self.median_ms
+
+    @property
+    def passed(self) -> bool | None:
+        """Whether the target is met; None without a target (or without its baseline)."""
+        return None if self.target is None else self.target.met(self)
 
 
 def machine() -> dict[str, str]:
-    """Cores, CPU model, numba threads and threading layer."""
+    """Cores, CPU model, numba threads, Python, and the load average."""
     import numba
 
     model = platform.processor() or "unknown"
@@ -52,74 +94,213 @@ def machine() -> dict[str, str]:
                 break
     except OSError:
         pass
-    return {
+    info = {
         "cpu": model,
         "cores": str(os.cpu_count()),
         "numba": numba.__version__,
         "numba threads": str(numba.get_num_threads()),
         "python": platform.python_version(),
     }
+    if hasattr(os, "getloadavg"):
+        info["load average"] = " ".join(f"{x:.2f}" for x in os.getloadavg())
+    return info
 
 
-def _median_ms(fn: Callable[[], object], repeat: int, warmup_s: float = 1.0) -> float:
+def load_warning() -> str | None:
+    """A warning when the 1-minute load average exceeds the core count, else None."""
+    if not hasattr(os, "getloadavg"):
+        return None
+    load, cores = os.getloadavg()[0], os.cpu_count() or 1
+    if load <= cores:
+        return None
+    return (
+        f"WARNING: the machine is busy (load average {load:.1f} on {cores} cores): other "
+        "processes share the cores, so absolute times are inflated; ratios measured "
+        "call by call in this process are the trustworthy numbers"
+    )
+
+
+def _times(fn: Callable[[], object], repeat: int, warmup_s: float) -> list[float]:
     # Compile, then run for a while first: on shared virtual machines the first calls
     # after a pause are markedly slower than the steady state a simulation sees.
     fn()
     start = time.perf_counter()
     while time.perf_counter() - start < warmup_s:
         fn()
-    times = []
+    out = []
     for _ in range(repeat):
         t = time.perf_counter()
         fn()
-        times.append(time.perf_counter() - t)
-    return 1e3 * float(np.median(times))
+        out.append(time.perf_counter() - t)
+    return out
 
 
-def _gaussian_team(rng, n: int, side: float) -> list[GaussianSensor]:
+def _median_ms(fn: Callable[[], object], repeat: int, warmup_s: float = 1.0) -> float:
+    return 1e3 * float(np.median(_times(fn, repeat, warmup_s)))
+
+
+def _paired_ms(
+    a: Callable[[], object], b: Callable[[], object], repeat: int, warmup_s: float
+) -> tuple[float, float]:
+    """Medians of ``a`` and ``b`` timed alternately, call by call."""
+    a()
+    b()
+    start = time.perf_counter()
+    while time.perf_counter() - start < warmup_s:
+        a()
+        b()
+    ta, tb = [], []
+    for _ in range(repeat):
+        ta += _times(a, 1, 0.0)
+        tb += _times(b, 1, 0.0)
+    return 1e3 * float(np.median(ta)), 1e3 * float(np.median(tb))
+
+
+def _gaussian_team(rng, n: int, side: float, ndim: int = 2) -> list[GaussianSensor]:
     # Reach (1/sqrt(alpha)) about the spacing between agents.
-    spacing = side / np.sqrt(n)
+    spacing = side / n ** (1 / ndim)
     return [
         GaussianSensor(rng.uniform(0.5, 0.95), rng.uniform(0.5, 2.0) / spacing**2)
         for _ in range(n)
     ]
 
 
-def _pass(grid, pos, team, phi, *, backend="numba", search=False):
-    t, ws = Team(team), Workspace(grid)
-    return lambda: evaluate(Box(grid), pos, t, phi, search=search, backend=backend, workspace=ws)
+def _pass(space, pos, team, phi, *, backend="numba", search=False):
+    domain = space if isinstance(space, Domain) else Box(space)
+    t, ws = Team(team), Workspace(domain.grid)
+    return lambda: evaluate(domain, pos, t, phi, search=search, backend=backend, workspace=ws)
 
 
-def bench_large_2d(repeat: int, *, n_agents=1000, cells=1024) -> BenchRow:
+@dataclass(frozen=True)
+class _Settings:
+    repeat: int
+    warmup_s: float
+    baselines: bool  # time the slow baselines (numpy reference, scikit-learn)
+
+
+def bench_quadratic(s: _Settings, *, n_agents: int = 32, cells: int = 1024) -> BenchRow:
+    """Standard Voronoi (Quadratic sensors), non-uniform density: masses and centroids."""
+    rng = np.random.default_rng(3)
+    grid = Grid.square(10.0, cells)
+    pos = rng.uniform(0, 10, (n_agents, 2))
+    team = [QuadraticSensor()] * n_agents
+    phi = 0.2 + 0.8 * rng.random(grid.shape)
+    fast = _median_ms(_pass(grid, pos, team, phi), s.repeat, s.warmup_s)
+    ref = _median_ms(_pass(grid, pos, team, phi, backend="numpy"), 1, 0.0) if s.baselines else None
+    return BenchRow(
+        f"centroids, {n_agents} Quadratic agents, {cells}² cells, random phi",
+        fast,
+        "numpy reference",
+        ref,
+        Target("ms", 1.5),
+    )
+
+
+def bench_large_2d(s: _Settings, *, n_agents: int = 1000, cells: int = 1024) -> BenchRow:
     rng = np.random.default_rng(0)
     grid = Grid.square(10.0, cells)
     pos = rng.uniform(0, 10, (n_agents, 2))
     team = _gaussian_team(rng, n_agents, 10.0)
     phi = grid.uniform()
-    fast = _median_ms(_pass(grid, pos, team, phi), repeat)
-    ref = _median_ms(_pass(grid, pos, team, phi, backend="numpy"), 1, warmup_s=0.0)
+    fast = _median_ms(_pass(grid, pos, team, phi), s.repeat, s.warmup_s)
+    ref = _median_ms(_pass(grid, pos, team, phi, backend="numpy"), 1, 0.0) if s.baselines else None
     return BenchRow(
-        f"2-D pass, N={n_agents}, {cells}² cells",
+        f"partition + centroids, {n_agents} Gaussian agents, {cells}² cells",
         fast,
         "numpy reference",
         ref,
-        "<= 10 ms, >= 100x",
+        Target("ms", 5.0),
     )
 
 
-def bench_lloyd(repeat: int, *, n_centres=1000, cells=1024) -> BenchRow:
+class _DiscWithHoles(Domain):
+    """A disc with round holes on a grid: the kind of area a real search has."""
+
+    def __init__(self, grid: Grid) -> None:
+        self.grid = grid
+        x, y = grid.centers()
+        r2 = (x - 5.0) ** 2 + (y - 5.0) ** 2
+        mask = r2 <= 4.8**2
+        for cx, cy, r in ((3.0, 4.0, 0.8), (6.5, 6.0, 1.2), (6.0, 2.5, 0.5)):
+            mask &= (x - cx) ** 2 + (y - cy) ** 2 > r * r
+        self._mask = mask
+
+    @property
+    def mask(self):
+        return self._mask
+
+    def contains(self, points):
+        return np.ones(len(points), dtype=bool)  # the bench places agents itself
+
+    def project(self, points):
+        return np.asarray(points, dtype=float)
+
+
+def bench_masked(s: _Settings, *, n_agents: int = 1000, cells: int = 1024) -> BenchRow:
+    """The same pass on a disc with holes (about 70 % of the cells) and on the full grid."""
+    rng = np.random.default_rng(4)
+    grid = Grid.square(10.0, cells)
+    domain = _DiscWithHoles(grid)
+    pos = rng.uniform(0, 10, (n_agents, 2))
+    team = _gaussian_team(rng, n_agents, 10.0)
+    phi = domain.restrict("phi", grid.uniform())
+    masked, full = _paired_ms(
+        _pass(domain, pos, team, phi), _pass(grid, pos, team, phi), s.repeat, s.warmup_s
+    )
+    share = 100 * domain.n_cells / grid.n_cells
+    return BenchRow(
+        f"masked pass (disc with holes, {share:.0f} % of {cells}² cells), {n_agents} agents",
+        masked,
+        "same grid unmasked",
+        full,
+        Target("speedup", 1 / 1.1, "<= 1.1x the unmasked time"),
+    )
+
+
+def bench_3d(s: _Settings, *, n_agents: int = 200, cells: int = 128) -> BenchRow:
+    rng = np.random.default_rng(2)
+    grid = Grid([0, 0, 0], [10, 10, 10], (cells,) * 3)
+    pos = rng.uniform(0, 10, (n_agents, 3))
+    team = _gaussian_team(rng, n_agents, 10.0, ndim=3)
+    phi = grid.uniform()
+    fast = _median_ms(_pass(grid, pos, team, phi), s.repeat, s.warmup_s)
+    return BenchRow(
+        f"3-D pass, {n_agents} Gaussian agents, {cells}³ cells", fast, target=Target("ms", 15.0)
+    )
+
+
+def bench_small(s: _Settings, *, cells: int = 100) -> BenchRow:
+    """Per-call cost of a search pass on a small grid: what a learning environment calls."""
+    grid = Grid.square(10.0, cells)
+    team = [GaussianSensor(0.8, a) for a in (0.6, 0.08, 0.05, 0.2, 0.3)]
+    pos = np.array([[1.0, 1.0], [1.5, 1.0], [1.0, 1.5], [1.5, 1.5], [2.0, 2.0]])
+    phi = grid.uniform()
+    fast = _median_ms(_pass(grid, pos, team, phi, search=True), 50 * s.repeat, s.warmup_s)
+    ref = _median_ms(_pass(grid, pos, team, phi, backend="numpy", search=True), s.repeat, 0.0)
+    return BenchRow(
+        f"search pass, 5 agents, {cells}² cells (per call)",
+        fast,
+        "numpy reference",
+        ref,
+        Target("ms", 0.05),
+    )
+
+
+def bench_lloyd(s: _Settings, *, n_centres: int = 1000, cells: int = 1024) -> BenchRow:
     grid = Grid.square(10.0, cells)
     rng = np.random.default_rng(1)
     pos = rng.uniform(0, 10, (n_centres, 2))
     phi = 0.2 + 0.8 * rng.random(grid.shape)
     team = [QuadraticSensor()] * n_centres
-    fast = _median_ms(_pass(grid, pos, team, phi), repeat)
+    fast = _median_ms(_pass(grid, pos, team, phi), s.repeat, s.warmup_s)
+    case = f"Case 4 Lloyd step, {n_centres} centres, {cells**2} points"
+    target = Target("speedup", 300.0)
     try:
         from sklearn.cluster import KMeans
     except ImportError:
-        return BenchRow(
-            "Case 4 Lloyd step (sklearn missing)", fast, "sklearn KMeans", None, ">= 100x"
-        )
+        return BenchRow(f"{case} (scikit-learn missing)", fast, "sklearn KMeans", None, target)
+    if not s.baselines:
+        return BenchRow(case, fast, "sklearn KMeans lloyd", None, target)
     points = grid.points()
     weights = phi.ravel()
 
@@ -128,105 +309,54 @@ def bench_lloyd(repeat: int, *, n_centres=1000, cells=1024) -> BenchRow:
             points, sample_weight=weights
         )
 
-    ref = _median_ms(lloyd, max(1, repeat // 5), warmup_s=0.0)
+    ref = _median_ms(lloyd, max(1, s.repeat // 5), 0.0)
     ours = evaluate(Box(grid), pos, Team(team), phi, search=False, backend="numba").centroids
     diff = float(np.abs(lloyd().cluster_centers_ - ours).max())
-    return BenchRow(
-        f"Case 4 Lloyd step, {n_centres} centres, {cells**2} points (max |Δ| {diff:.1e})",
-        fast,
-        "sklearn KMeans lloyd",
-        ref,
-        ">= 100x",
-    )
+    return BenchRow(f"{case} (max |Δ| {diff:.1e})", fast, "sklearn KMeans lloyd", ref, target)
 
 
-def bench_3d(repeat: int, *, n_agents=200, cells=128) -> BenchRow:
-    rng = np.random.default_rng(2)
-    grid = Grid([0, 0, 0], [10, 10, 10], (cells,) * 3)
-    pos = rng.uniform(0, 10, (n_agents, 3))
-    spacing = 10.0 / n_agents ** (1 / 3)
-    team = [
-        GaussianSensor(rng.uniform(0.5, 0.95), rng.uniform(0.5, 2.0) / spacing**2)
-        for _ in range(n_agents)
-    ]
-    phi = grid.uniform()
-    fast = _median_ms(_pass(grid, pos, team, phi), repeat)
-    return BenchRow(f"3-D pass, N={n_agents}, {cells}³ cells", fast, "-", None, "<= 60 ms")
+def _import_ms(repeat: int) -> float:
+    # What `python -X importtime -c "import gvsearch"` reports for gvsearch itself.
+    times = []
+    for _ in range(repeat):
+        err = subprocess.run(
+            [sys.executable, "-X", "importtime", "-c", "import gvsearch"],
+            check=True,
+            capture_output=True,
+            text=True,
+        ).stderr
+        match = re.search(r"\|\s*(\d+)\s*\|\s*gvsearch\s*$", err, flags=re.MULTILINE)
+        if match is None:
+            raise RuntimeError(f"no import time for gvsearch in:\n{err[-2000:]}")
+        times.append(int(match.group(1)) / 1e3)
+    return float(np.median(times))
 
 
-def bench_hcds_step(repeat: int) -> BenchRow:
-    from ..strategies._control import Proportional
-
-    grid = Grid.square(10.0, 200)
-    alphas = (0.6, 0.08, 0.05, 0.2, 0.3)
-    team = [GaussianSensor(0.8, a) for a in alphas]
-    pos = np.array([[1.0, 1.0], [1.5, 1.0], [1.0, 1.5], [1.5, 1.5], [2.0, 2.0]])
-    t, ws = Team(team), Workspace(grid)
-    law = Proportional(0.5)
-    state = {
-        "pos": pos,
-        "res": evaluate(
-            Box(grid), pos, t, grid.uniform(), search=False, backend="numba", workspace=ws
-        ),
-    }
-
-    def step():
-        res = state["res"]
-        p = grid.clip(state["pos"] + law.velocity(state["pos"], res.centroids))
-        state["pos"] = p
-        state["res"] = evaluate(
-            Box(grid), p, t, res.phi, search=True, backend="numba", workspace=ws
-        )
-
-    fast = _median_ms(step, repeat * 10)
-    ref_t = Team(team)
-
-    def ref_step():
-        evaluate(Box(grid), state["pos"], ref_t, state["res"].phi, search=True, backend="numpy")
-
-    ref = _median_ms(ref_step, repeat)
-    return BenchRow(
-        "HCDS time step, 5 agents, 200² cells", fast, "numpy reference", ref, "<= 1 ms"
-    )
-
-
-def bench_startup(example: Path) -> list[BenchRow]:
-    """Cold (empty numba cache) and warm start of `gvsearch run` on a paper example."""
-    rows = []
+def bench_startup(example: Path, *, repeat: int = 3) -> list[BenchRow]:
+    """`import gvsearch`, and a whole `gvsearch run` of ``example`` (figures included)
+    with an empty numba cache (cold: compiling) and with a filled one (warm)."""
+    rows = [BenchRow("`import gvsearch`", _import_ms(repeat), target=Target("ms", 500.0))]
     cache = Path(tempfile.mkdtemp(prefix="gvsearch-numba-cache-"))
     env = {**os.environ, "NUMBA_CACHE_DIR": str(cache)}
-    try:
-        for label in ("cold", "warm"):
-            out = Path(tempfile.mkdtemp()) / "out"
+
+    def run_once() -> float:
+        out = Path(tempfile.mkdtemp()) / "out"
+        cmd = [sys.executable, "-m", "gvsearch", "run", str(example), "--out", str(out), "--quiet"]
+        try:
             t = time.perf_counter()
-            subprocess.run(
-                [
-                    sys.executable,
-                    "-m",
-                    "gvsearch",
-                    "run",
-                    str(example),
-                    "--out",
-                    str(out),
-                    "--quiet",
-                    "--no-figures",
-                ],
-                check=True,
-                env=env,
-                capture_output=True,
-            )
-            rows.append(
-                BenchRow(
-                    f"`gvsearch run {example.name}` ({label} numba cache)",
-                    1e3 * (time.perf_counter() - t),
-                    "-",
-                    None,
-                    "-",
-                )
-            )
+            subprocess.run(cmd, check=True, env=env, capture_output=True)
+            return 1e3 * (time.perf_counter() - t)
+        finally:
             shutil.rmtree(out.parent, ignore_errors=True)
+
+    try:
+        cold = run_once()
+        warm = float(np.median([run_once() for _ in range(repeat)]))
     finally:
         shutil.rmtree(cache, ignore_errors=True)
+    name = f"`gvsearch run {example.name}`"
+    rows.append(BenchRow(f"{name}, cold (empty numba cache)", cold, target=Target("ms", 8000.0)))
+    rows.append(BenchRow(f"{name}, warm", warm, target=Target("ms", 2000.0)))
     return rows
 
 
@@ -237,35 +367,56 @@ def run_benchmarks(
     example: Path | None = None,
     report: Callable[[str], None] = print,
 ) -> list[BenchRow]:
-    """Run every case and return the rows (``quick`` shrinks the problem sizes)."""
-    cells = 256 if quick else 1024
+    """Run every case at the targets' sizes and return the rows.
+
+    ``quick`` runs each case a few times with a short warm-up and skips the baselines
+    that take seconds (the numpy reference on a million cells, scikit-learn), so their
+    speed-ups are left blank; the whole-run rows come only with ``example``.
+    """
+    s = (
+        _Settings(repeat=min(repeat, 3), warmup_s=0.1, baselines=False)
+        if quick
+        else _Settings(repeat=repeat, warmup_s=1.0, baselines=True)
+    )
+    cases: Sequence[Callable[[_Settings], BenchRow]] = (
+        bench_quadratic,
+        bench_large_2d,
+        bench_masked,
+        bench_3d,
+        bench_small,
+        # scikit-learn last: its own OpenMP runtime's threads linger and slow what follows.
+        bench_lloyd,
+    )
     rows = []
-    # scikit-learn last: its own OpenMP runtime's threads linger and slow what follows.
-    for fn in (
-        lambda: bench_large_2d(repeat, cells=cells, n_agents=250 if quick else 1000),
-        lambda: bench_3d(repeat, cells=48 if quick else 128, n_agents=50 if quick else 200),
-        lambda: bench_hcds_step(repeat),
-        lambda: bench_lloyd(repeat, cells=cells, n_centres=250 if quick else 1000),
-    ):
-        row = fn()
+    for case in cases:
+        row = case(s)
         rows.append(row)
         report(format_row(row))
     if example is not None:
-        for row in bench_startup(example):
+        for row in bench_startup(example, repeat=1 if quick else 3):
             rows.append(row)
             report(format_row(row))
     return rows
 
 
+def _ms(value: float) -> str:
+    return f"{value:.3f}" if value < 1 else f"{value:.2f}" if value < 100 else f"{value:.0f}"
+
+
 def format_row(row: BenchRow) -> str:
-    base = "-" if row.baseline_ms is None else f"{row.baseline_ms:10.1f}"
-    ratio = "-" if row.ratio is None else f"{row.ratio:8.0f}x"
+    """One markdown table row; speed-ups with one decimal (``0.4x``, never ``0x``)."""
+    base = "-" if row.baseline_ms is None else _ms(row.baseline_ms)
+    r = row.ratio
+    ratio = "-" if r is None else f"{r:.1f}x" if r >= 0.1 else f"{r:.2g}x"
+    target = "-" if row.target is None else row.target.describe()
+    verdict = {True: "pass", False: "FAIL", None: "-"}[row.passed]
     return (
-        f"| {row.case} | {row.median_ms:.2f} | {row.baseline} | {base} | {ratio} | {row.target} |"
+        f"| {row.case} | {_ms(row.median_ms)} | {row.baseline} | {base} | {ratio} "
+        f"| {target} | {verdict} |"
     )
 
 
 TABLE_HEADER = (
-    "| case | gvsearch median (ms) | baseline | baseline (ms) | speed-up | target |\n"
-    "|---|---|---|---|---|---|"
+    "| case | gvsearch median (ms) | baseline | baseline (ms) | speed-up | target | met |\n"
+    "|---|---|---|---|---|---|---|"
 )

@@ -342,17 +342,23 @@ def sweep(
 @app.command()
 def bench(
     repeat: Annotated[int, typer.Option(help="Timed repetitions per case.", min=1)] = 15,
-    quick: Annotated[bool, typer.Option(help="Smaller problems, for a fast look.")] = False,
+    quick: Annotated[
+        bool, typer.Option(help="Few repetitions, no slow baselines: a fast look.")
+    ] = False,
     startup: Annotated[
         Path | None, typer.Option(help="Also time cold and warm `gvsearch run` on this file.")
     ] = None,
 ) -> None:
-    """Time the partition kernel against the numpy reference and scikit-learn's Lloyd
-    step (install the `bench` extra for it), and print a table of medians and ratios."""
-    from ..bench._bench import TABLE_HEADER, machine, run_benchmarks
+    """Time the partition kernel against its targets, the numpy reference and
+    scikit-learn's Lloyd step (install the `bench` extra for it), and print a table of
+    medians, ratios and whether each target is met."""
+    from ..bench._bench import TABLE_HEADER, load_warning, machine, run_benchmarks
 
     for key, value in machine().items():
         typer.echo(f"{key}: {value}")
+    warning = load_warning()
+    if warning:
+        typer.echo(warning, err=True)
     typer.echo(TABLE_HEADER)
     run_benchmarks(repeat=repeat, quick=quick, example=startup, report=typer.echo)
 

@@ -38,34 +38,40 @@ def write_figures(result: SearchResult, folder: str | os.PathLike[str]) -> list[
 
     Partition and density figures are skipped for 3-D runs (see :mod:`gvsearch.plot`).
     """
-    import matplotlib.pyplot as plt
+    # Plain Figures drawn by Agg: no pyplot backend to resolve and no figure registry;
+    # fixed margins instead of tight_layout, which measured a third of the drawing time.
+    from matplotlib.figure import Figure
 
     from ..figures import _plot as plot
 
     folder = Path(folder)
     written = []
 
+    def subplots(ncols: int, figsize: tuple[float, float], **margins: float):
+        fig = Figure(figsize=figsize)
+        fig.subplots_adjust(**margins)
+        return fig, fig.subplots(1, ncols)
+
     def save(fig, name: str) -> None:
-        fig.tight_layout()
         atomic_write(folder / name, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
-        plt.close(fig)
         written.append(folder / name)
 
-    fig, ax = plt.subplots(figsize=(5.5, 5))
+    square = {"left": 0.12, "right": 0.97, "bottom": 0.1, "top": 0.93}
+    fig, ax = subplots(1, (5.5, 5), **square)
     plot.plot_trajectories(result, ax=ax)
     save(fig, "trajectories.png")
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    fig, axes = subplots(2, (10, 4), left=0.07, right=0.98, bottom=0.13, top=0.9, wspace=0.25)
     plot.plot_uncertainty(result, against="time", ax=axes[0])
     plot.plot_uncertainty(result, against="searches", ax=axes[1])
     save(fig, "uncertainty.png")
     if result.grid.ndim == 2:
-        fig, ax = plt.subplots(figsize=(5.5, 5))
+        fig, ax = subplots(1, (5.5, 5), **square)
         plot.plot_partition(
             result.grid, result.positions[-1], result.sensors, labels=result.labels, ax=ax
         )
         ax.set_title(f"Final generalized Voronoi partition (t = {result.time[-1]:g})")
         save(fig, "partition.png")
-        fig, ax = plt.subplots(figsize=(6, 5))
+        fig, ax = subplots(1, (6, 5), left=0.1, right=0.95, bottom=0.1, top=0.93)
         plot.plot_phi(result, ax=ax)
         save(fig, "phi.png")
     return written
