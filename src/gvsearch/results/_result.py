@@ -203,14 +203,8 @@ class SearchResult:
 
     # ------------------------------------------------------------------ xarray
 
-    def to_dataset(self):
-        """The full record as an :class:`xarray.Dataset`.
-
-        Dimensions ``time``, ``agent``, ``dim``, the grid axes ``x, y[, z]`` and
-        ``snapshot``; sensor parameters are per-agent variables.
-        """
-        import xarray as xr
-
+    def _record(self) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any], dict[str, Any]]:
+        """Data variables, coordinates, global and per-variable attributes of the record."""
         axes = _AXES[: self.grid.ndim]
         sens = [sensor_to_dict(s) for s in self.sensors]
 
@@ -237,10 +231,10 @@ class SearchResult:
         if self.mask is not None:
             data["mask"] = (axes, self.mask.astype(np.int8))
         coords = {
-            "time": self.time,
-            "agent": np.arange(self.n_agents),
-            "dim": list(axes),
-            **{a: self.grid.axes[i] for i, a in enumerate(axes)},
+            "time": (("time",), self.time),
+            "agent": (("agent",), np.arange(self.n_agents)),
+            "dim": (("dim",), np.array(axes)),
+            **{a: ((a,), self.grid.axes[i]) for i, a in enumerate(axes)},
         }
         attrs = {
             "title": "gvsearch search simulation",
@@ -252,9 +246,24 @@ class SearchResult:
             "settings": json.dumps(self.settings),
             "summary": json.dumps(self.summary()),
         }
+        var_attrs = {
+            "mean_uncertainty": {"long_name": "mean uncertainty density over Q"},
+            "searched": {"long_name": "1 where the agents searched at this instant"},
+        }
+        return data, coords, attrs, var_attrs
+
+    def to_dataset(self):
+        """The full record as an :class:`xarray.Dataset`.
+
+        Dimensions ``time``, ``agent``, ``dim``, the grid axes ``x, y[, z]`` and
+        ``snapshot``; sensor parameters are per-agent variables.
+        """
+        import xarray as xr
+
+        data, coords, attrs, var_attrs = self._record()
         ds = xr.Dataset(data, coords=coords, attrs=attrs)
-        ds["mean_uncertainty"].attrs["long_name"] = "mean uncertainty density over Q"
-        ds["searched"].attrs["long_name"] = "1 where the agents searched at this instant"
+        for name, extra in var_attrs.items():
+            ds[name].attrs.update(extra)
         return ds
 
     @classmethod
@@ -285,8 +294,11 @@ class SearchResult:
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write the record to a netCDF file (atomically: temporary file, then rename)."""
 
+        from ._netcdf import write_netcdf
+
         def write(tmp: Path) -> None:
-            self.to_dataset().to_netcdf(tmp, engine="h5netcdf")
+            # The file to_dataset().to_netcdf() writes, without importing xarray.
+            write_netcdf(tmp, *self._record())
 
         return atomic_write(path, write)
 
