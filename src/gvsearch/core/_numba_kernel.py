@@ -33,6 +33,9 @@ from ._sensors import KIND_GAUSSIAN, KIND_QUADRATIC
 from ._team import OUTSIDE, UNREACHED
 
 _NEG_INF = -math.inf
+# Below this log f, exp(log f) is computed directly (see _row): e^-700 is far above the
+# smallest normal double (about e^-708), so both split factors stay normal above it.
+_SPLIT_MIN = -700.0
 
 
 @numba.njit(cache=True, inline="always")
@@ -130,15 +133,23 @@ def _row(ix, iy, z0, qx, qy, qrow, planar, cand, fields, flags, scratch):
     replaces the best, so ties go to the lowest index. The inner loop runs over the
     row's cells, which the compiler turns into SIMD code.
 
+    In log space (all sensors Gaussian) the winner's value is not ``exp(best)`` but
+    ``exp(a - b * base) * erow[m, k]``, the node function split into the row's fixed
+    offset and the in-row offset: ``nt`` exps per row instead of one per cell, with
+    ``erow`` computed once per tile. Both factors are normal numbers wherever
+    ``best >= _SPLIT_MIN``; below it, where the product could lose precision to
+    subnormals, the value is ``exp(best)`` itself.
+
     ``cand`` is the tile's candidates (count, indices, x, y, z, kind, a, b, r^2 max),
     ``fields`` the grid arrays (phi, labels, value, phi_out, mask), ``flags``
     (log_space, want_moments, do_search, check_mask: whether this tile straddles the
-    mask's boundary) and ``scratch`` the per-candidate sums and row buffers.
+    mask's boundary) and ``scratch`` the per-candidate sums, row buffers and the
+    split factors (``ebase`` per candidate, ``erow`` per candidate and row cell).
     """
     nt, tidx, cx, cy, cz, ck, ca, cb, cr = cand
     phi, labels, value, phi_out, mask = fields
     log_space, want_moments, do_search, check_mask = flags
-    acc0, acc1, best, slot = scratch
+    acc0, acc1, best, slot, ebase, erow = scratch
     n_row = qrow.size
     for k in range(n_row):
         best[k] = _NEG_INF
@@ -153,6 +164,8 @@ def _row(ix, iy, z0, qx, qy, qrow, planar, cand, fields, flags, scratch):
         bm = cb[m]
         rm = cr[m]
         km = ck[m]
+        if log_space:
+            ebase[m] = math.exp(am - bm * base)
         for k in range(n_row):
             d = qrow[k] - (cy[m] if planar else cz[m])
             r2 = base + d * d
@@ -173,7 +186,9 @@ def _row(ix, iy, z0, qx, qy, qrow, planar, cand, fields, flags, scratch):
                 phi_out[ix, iyk, izk] = phi[ix, iyk, izk]
             continue
         labels[ix, iyk, izk] = tidx[m]
-        f = math.exp(best[k]) if log_space else best[k]
+        f = best[k]
+        if log_space:
+            f = ebase[m] * erow[m, k] if f >= _SPLIT_MIN else math.exp(f)
         value[ix, iyk, izk] = f
         if not (want_moments or do_search):
             continue
@@ -228,9 +243,12 @@ def _sweep_chunk(c, n_chunks, geom, team, fields, flags, s0, s1):
     box = np.empty(6)
     acc0 = np.empty(n_agents)
     acc1 = np.empty((n_agents, 3))
-    rbest = np.empty(max(tile[1], tile[2]))
-    rslot = np.empty(max(tile[1], tile[2]), dtype=np.int64)
-    scratch = (acc0, acc1, rbest, rslot)
+    n_row = max(tile[1], tile[2])
+    rbest = np.empty(n_row)
+    rslot = np.empty(n_row, dtype=np.int64)
+    ebase = np.empty(n_agents)
+    erow = np.empty((n_agents, n_row))
+    scratch = (acc0, acc1, rbest, rslot, ebase, erow)
     h_acc = 0.0
     for b in range(c, nbx * nby * nbz, n_chunks):
         # Blocks are numbered in C order over (nbx, nby, nbz), like the cells, so that
@@ -278,6 +296,15 @@ def _sweep_chunk(c, n_chunks, geom, team, fields, flags, s0, s1):
                         acc1[m, 0] = 0.0
                         acc1[m, 1] = 0.0
                         acc1[m, 2] = 0.0
+                    if log_space:
+                        # The in-row factor of each candidate's node function; every
+                        # row of the tile has the same in-row offsets.
+                        qrow = ay[y0:y1] if planar else az[z0:z1]
+                        for m in range(nt):
+                            c_row = cy[m] if planar else cz[m]
+                            for k in range(qrow.size):
+                                d = qrow[k] - c_row
+                                erow[m, k] = math.exp(-cb[m] * (d * d))
                     cand = (nt, tidx, cx, cy, cz, ck, ca, cb, cr)
                     row_flags = (log_space, want_moments, do_search, check_mask)
                     for ix in range(x0, x1):
