@@ -312,7 +312,7 @@ def bench_lloyd(s: _Settings, *, n_centres: int = 1000, cells: int = 1024) -> Be
     ref = _median_ms(lloyd, max(1, s.repeat // 5), 0.0)
     ours = evaluate(Box(grid), pos, Team(team), phi, search=False, backend="numba").centroids
     diff = float(np.abs(lloyd().cluster_centers_ - ours).max())
-    return BenchRow(f"{case} (max |Δ| {diff:.1e})", fast, "sklearn KMeans lloyd", ref, target)
+    return BenchRow(f"{case} (max Δ {diff:.1e})", fast, "sklearn KMeans lloyd", ref, target)
 
 
 def _import_ms(repeat: int) -> float:
