@@ -71,9 +71,13 @@ def numba_pass(
     has_phi = phi is not None
     searching = do_search and has_phi
     phi3 = _NOTHING if phi is None else _read_only(phi, shape3)
-    phi_out = ws.phi_out(phi).reshape(shape3) if searching else _NO_OUTPUT
+    phi_out = ws.phi_out(phi).reshape(shape3) if do_search and phi is not None else _NO_OUTPUT
     # A bool array is already 0/1 bytes: reading it as uint8 copies nothing.
-    mask3 = _NO_MASK if mask is None else _read_only(mask.view(np.uint8), shape3)
+    mask3 = (
+        _NO_MASK
+        if mask is None
+        else _read_only(np.asarray(mask, dtype=np.bool_).view(np.uint8), shape3)
+    )
     tile = _sizes(config.TILE_2D if d == 2 else config.TILE_3D)
     block = _sizes(config.BLOCK_2D if d == 2 else config.BLOCK_3D)
     geom = (*grid.axes, _FLAT)[:3] + (tile, block, d == 2)
