@@ -300,6 +300,65 @@ def animate(
 
 
 @app.command()
+def export(
+    run_dir: Annotated[Path, typer.Argument(help="A folder written by `gvsearch run`.")],
+    fmt: Annotated[
+        str, typer.Option("--format", "-f", help="qgc-plan, wpl, geojson, kml, csv or nav2.")
+    ],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Folder for the mission files.")],
+    altitude: Annotated[
+        float | None, typer.Option(help="Metres above take-off, for agents without one.")
+    ] = None,
+    origin: Annotated[
+        str | None, typer.Option(help="LAT,LON of local (0, 0), for a run in local metres.")
+    ] = None,
+    tolerance: Annotated[float, typer.Option(help="Path thinning tolerance, metres.")] = 1.0,
+    endurance: Annotated[
+        float | None, typer.Option(help="Warn for missions longer than this, seconds.")
+    ] = None,
+    overwrite: Annotated[
+        bool, typer.Option("--overwrite", help="Replace an earlier export in OUT.")
+    ] = False,
+) -> None:
+    """Write each agent's path as a mission: one file per agent (agent_<i>.<ext>), a
+    team file where the format has one, and export.json listing them.
+
+    Paths are thinned (Douglas–Peucker, --tolerance) keeping every search point and
+    staying inside the area and out of keep-out zones. See docs/export.md.
+    """
+    import warnings
+
+    from .export import ExportError, ExportWarning, export_missions
+
+    where = None
+    if origin is not None:
+        try:
+            lat, lon = (float(v) for v in origin.split(","))
+        except ValueError:
+            _fail(f"--origin must be LAT,LON in degrees, got {origin!r}", code=2)
+        where = (lat, lon)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ExportWarning)
+        try:
+            paths = export_missions(
+                run_dir,
+                fmt,
+                out,
+                altitude=altitude,
+                origin=where,
+                tolerance=tolerance,
+                endurance=endurance,
+                overwrite=overwrite,
+            )
+        except ExportError as exc:
+            _fail(str(exc), code=2)
+    for w in caught:
+        err.print(f"[bold yellow]warning:[/] {w.message}", highlight=False, soft_wrap=True)
+    for path in paths:
+        typer.echo(str(path))
+
+
+@app.command()
 def reproduce(
     out: Annotated[Path, typer.Option("--out", "-o", help="Folder for figures and claims.")],
     cells: Annotated[int, typer.Option(help="Grid cells per side.", min=10)] = 200,
