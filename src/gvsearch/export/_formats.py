@@ -144,18 +144,20 @@ def write_wpl(missions: list[Mission], area: Area, folder: Path) -> list[str]:
 # ---------------------------------------------------------------- GeoJSON (RFC 7946)
 
 
-def _line_coords(ll: np.ndarray) -> list[list[float]]:
-    # A stationary agent still gets a LineString (two equal positions), so every
-    # agent's path has the same geometry type.
-    pts = ll if len(ll) > 1 else np.vstack([ll, ll])
-    return [[float(lon), float(lat)] for lon, lat in pts]
+def _path_geometry(ll: np.ndarray) -> dict[str, Any]:
+    """The path as a GeoJSON geometry: a Point for an agent that never moved (a
+    LineString needs two distinct positions in KML)."""
+    coords = [[float(lon), float(lat)] for lon, lat in ll]
+    if len(coords) == 1:
+        return {"type": "Point", "coordinates": coords[0]}
+    return {"type": "LineString", "coordinates": coords}
 
 
 def _geojson_features(m: Mission) -> list[dict[str, Any]]:
     assert m.lonlat is not None and m.search_lonlat is not None
     path = {
         "type": "Feature",
-        "geometry": {"type": "LineString", "coordinates": _line_coords(m.lonlat)},
+        "geometry": _path_geometry(m.lonlat),
         "properties": {
             "role": "path",
             **m.stats(),
@@ -218,18 +220,25 @@ def _kml_agent(m: Mission) -> Any:
     import pygeoif
     from fastkml import Data, ExtendedData, Folder, Placemark
     from fastkml.enums import AltitudeMode
-    from fastkml.geometry import LineString
+    from fastkml.geometry import LineString, Point
 
     assert m.lonlat is not None and m.search_lonlat is not None and m.altitude is not None
-    coords = [(float(lon), float(lat), m.altitude) for lon, lat in _line_coords(m.lonlat)]
+    coords = [(float(lon), float(lat), m.altitude) for lon, lat in m.lonlat]
     data = {**m.stats(), "sensor": m.sensor["label"]}
+    geometry: Any = (
+        LineString(
+            geometry=pygeoif.LineString(coords), altitude_mode=AltitudeMode.relative_to_ground
+        )
+        if len(coords) > 1
+        else Point(
+            geometry=pygeoif.Point(*coords[0]), altitude_mode=AltitudeMode.relative_to_ground
+        )
+    )
     path = Placemark(
         name=f"agent {m.agent} path",
         description=m.describe(),
         extended_data=ExtendedData(elements=[Data(name=k, value=str(v)) for k, v in data.items()]),
-        kml_geometry=LineString(
-            geometry=pygeoif.LineString(coords), altitude_mode=AltitudeMode.relative_to_ground
-        ),
+        kml_geometry=geometry,
     )
     searches = [
         Placemark(

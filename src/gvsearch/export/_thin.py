@@ -17,12 +17,12 @@ def _simplify_piece(piece: NDArray[np.float64], tolerance: float) -> list[int]:
         return list(range(len(piece)))
     kept = np.asarray(LineString(piece).simplify(tolerance, preserve_topology=False).coords)
     # GEOS copies the vertices it keeps bit for bit and in order, so an exact forward
-    # match finds each one (a repeated point matches its first later occurrence).
-    out, j = [], 0
+    # match finds each one (a repeated point matches its next occurrence).
+    out, j = [], -1
     for c in kept:
-        hits = np.flatnonzero(np.all(piece[j:] == c, axis=1))
+        hits = np.flatnonzero(np.all(piece[j + 1 :] == c, axis=1))
         if hits.size:
-            j += int(hits[0])
+            j += 1 + int(hits[0])
             out.append(j)
     if not out or out[0] != 0:
         out.insert(0, 0)
