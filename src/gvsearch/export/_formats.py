@@ -36,7 +36,7 @@ def _polygons(geom: Polygon | MultiPolygon | None) -> list[Polygon]:
     return list(geom.geoms) if isinstance(geom, MultiPolygon) else [geom]
 
 
-def _rings(ring: Any) -> list[list[float]]:
+def _lat_lon_vertices(ring: Any) -> list[list[float]]:
     """A ring's vertices as [lat, lon] pairs without the closing repeat (QGC's order)."""
     return [[float(lat), float(lon)] for lon, lat in list(ring.coords)[:-1]]
 
@@ -69,12 +69,14 @@ def _plan(m: Mission, area: Area) -> dict[str, Any]:
         for k, (lon, lat) in enumerate(m.lonlat)
     ]
     fences = [
-        {"inclusion": True, "polygon": _rings(p.exterior), "version": 1}
+        {"inclusion": True, "polygon": _lat_lon_vertices(p.exterior), "version": 1}
         for p in _polygons(area.outline)
     ]
     excluded = [r for p in _polygons(area.outline) for r in p.interiors]
     excluded += [p.exterior for p in area.keep_out]
-    fences += [{"inclusion": False, "polygon": _rings(r), "version": 1} for r in excluded]
+    fences += [
+        {"inclusion": False, "polygon": _lat_lon_vertices(r), "version": 1} for r in excluded
+    ]
     return {
         "fileType": "Plan",
         "version": 1,
@@ -108,7 +110,9 @@ def write_plan(missions: list[Mission], area: Area, folder: Path) -> list[str]:
 # ---------------------------------------------------------------- QGC WPL 110
 
 
-def _wpl_line(seq: int, current: int, frame: int, cmd: int, lat: float, lon: float, alt: float):
+def _wpl_line(
+    seq: int, current: int, frame: int, cmd: int, lat: float, lon: float, alt: float
+) -> str:
     # 8 decimals (about 1 mm); pymavlink's own writer prints 6 (about 10 cm).
     return f"{seq}\t{current}\t{frame}\t{cmd}\t0\t0\t0\t0\t{lat:.8f}\t{lon:.8f}\t{alt:.6f}\t1\n"
 
