@@ -328,6 +328,8 @@ def export(
     """
     import warnings
 
+    from rich.markup import escape
+
     from .export import ExportError, ExportWarning, export_missions
 
     where = None
@@ -351,9 +353,12 @@ def export(
                 overwrite=overwrite,
             )
         except ExportError as exc:
-            _fail(str(exc), code=2)
+            # Messages name things like gvsearch[export]: not rich markup.
+            _fail(escape(str(exc)), code=2)
     for w in caught:
-        err.print(f"[bold yellow]warning:[/] {w.message}", highlight=False, soft_wrap=True)
+        err.print(
+            f"[bold yellow]warning:[/] {escape(str(w.message))}", highlight=False, soft_wrap=True
+        )
     for path in paths:
         typer.echo(str(path))
 
