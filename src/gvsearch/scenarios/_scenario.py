@@ -270,13 +270,14 @@ SensorSpec = Annotated[GaussianSpec | QuadraticSpec, Field(discriminator="kind")
 
 class AgentSpec(_Model):
     """One agent: where it starts (``position``, or ``lonlat`` in an area), its sensor,
-    and its own speed limits."""
+    its own speed limits, and the altitude it flies at (for mission export)."""
 
     position: list[Finite] | None = None
     lonlat: Range | None = None
     sensor: SensorSpec
     max_speed: PositiveFloat | None = None
     speed: PositiveFloat | None = None
+    altitude: NonNegativeFloat | None = None
 
     @model_validator(mode="after")
     def _one_place(self) -> AgentSpec:
