@@ -371,6 +371,27 @@ def sweep(
 
 
 @app.command()
+def report(
+    folder: Annotated[
+        Path, typer.Argument(help="A run, sweep or comparison folder written by gvsearch.")
+    ],
+    tiles: Annotated[
+        str | None,
+        typer.Option(help="XYZ tile URL template ({z}/{x}/{y}) to draw geographic runs on."),
+    ] = None,
+) -> None:
+    """Write FOLDER/report.html: one self-contained page (scripts and data inlined) that
+    opens offline: scenario, team, headline numbers, interactive POS and trajectory
+    plots, a lon/lat map for geographic runs. Needs the `report` extra (Plotly)."""
+    from .reports import ReportError, write_report
+
+    try:
+        typer.echo(str(write_report(folder, tiles=tiles)))
+    except (ReportError, ImportError) as exc:
+        _fail(str(exc))
+
+
+@app.command()
 def bench(
     repeat: Annotated[int, typer.Option(help="Timed repetitions per case.", min=1)] = 15,
     quick: Annotated[bool, typer.Option(help="Smaller problems, for a fast look.")] = False,
