@@ -90,8 +90,9 @@ def _json(path: Path) -> dict[str, Any]:
     return data
 
 
-def _csv(path: Path, columns: tuple[str, ...]):
-    """A CSV file as a DataFrame with at least ``columns``, and at least one row."""
+def _csv(path: Path, columns: tuple[str, ...], *, text: tuple[str, ...] = ()):
+    """A CSV file as a DataFrame with at least ``columns`` (numbers, but for ``text``),
+    and at least one row."""
     import pandas as pd
 
     try:
@@ -103,7 +104,7 @@ def _csv(path: Path, columns: tuple[str, ...]):
         raise ReportError(f"{path} lacks the column(s) {', '.join(missing)}")
     if table.empty:
         raise ReportError(f"{path} holds no rows")
-    numeric = [c for c in columns if c != "strategy"]
+    numeric = [c for c in columns if c not in text]
     bad = [c for c in numeric if not pd.api.types.is_numeric_dtype(table[c])]
     if bad:
         raise ReportError(f"{path}: column(s) {', '.join(bad)} hold non-numbers (truncated?)")
@@ -280,7 +281,11 @@ def read_sweep(folder: Path) -> Sweep:
     """
     import pandas as pd
 
-    summary = _csv(folder / "summary.csv", ("metric", "count", "mean", "ci95_low", "ci95_high"))
+    summary = _csv(
+        folder / "summary.csv",
+        ("metric", "count", "mean", "ci95_low", "ci95_high"),
+        text=("metric",),
+    )
     parts = sorted((folder / "runs.parquet").glob("part-*.parquet"))
     if not parts:
         raise ReportError(f"{folder / 'runs.parquet'} is missing or holds no part-*.parquet")
@@ -325,7 +330,7 @@ def read_comparison(folder: Path) -> Comparison:
         Naming the file that is missing or truncated, or the strategy without a run.
     """
     path = folder / "compare.csv"
-    table = _csv(path, COMPARE_COLUMNS)
+    table = _csv(path, COMPARE_COLUMNS, text=("strategy",))
     table["strategy"] = table["strategy"].astype(str)
     dup = table["strategy"][table["strategy"].duplicated()].tolist()
     if dup:
