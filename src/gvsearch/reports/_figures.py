@@ -135,7 +135,8 @@ def pos_figure(run: Run):
         fig.update_yaxes(title_text="POS", range=[0, 1.02], row=1, col=col, secondary_y=False)
         fig.update_yaxes(
             title_text="mean uncertainty",
-            rangemode="tozero",
+            range=[0, 1.02 * float(run.mean_uncertainty.max())],
+            tickmode="auto",
             showgrid=False,
             row=1,
             col=col,
@@ -363,8 +364,9 @@ def trajectory_figure(run: Run) -> Animated:
     lo, hi = result.grid.lower, result.grid.upper
     fig.update_xaxes(title_text="x", range=[lo[0], hi[0]], constrain="domain")
     fig.update_yaxes(title_text="y", range=[lo[1], hi[1]], scaleanchor="x", constrain="domain")
-    _layout(fig, height=620, title={"text": titles[0]})
-    fig.update_layout(legend={"x": 1.18, "y": 1})
+    # A fixed width keeps the colour bar and legend beside the square plot.
+    _layout(fig, height=620, width=860, title={"text": titles[0]})
+    fig.update_layout(legend={"x": 1.2, "y": 1})
     return Animated(fig, frames)
 
 
