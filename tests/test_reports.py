@@ -23,7 +23,7 @@ from gvsearch.outputs import write_run
 pytest.importorskip("plotly")
 
 from gvsearch.reports import REPORT, ReportError, write_report
-from gvsearch.reports._figures import MAX_FRAMES
+from gvsearch.reports._figures import MAX_CELLS, MAX_FRAMES
 from gvsearch.reports._read import read_run
 from gvsearch.reports._team import team_rows
 
@@ -397,11 +397,13 @@ def test_pos_comes_from_the_pos_column_or_from_the_mean_uncertainty(hsds_run, tm
         w.writerow([*rows[0], "pos"])
         w.writerows([*r, repr(float(p))] for r, p in zip(rows[1:], given))
     summary = json.loads((folder / "summary.json").read_text())
-    summary |= {"pos_final": 0.8, "t50": None, "t90": None}
+    summary |= {"pos_final": 0.8, "t50": None, "t90": None, "pos_share": [0.1, 0.2, 0.3, 0.2]}
     (folder / "summary.json").write_text(json.dumps(summary))
     again = read_run(folder)
     np.testing.assert_array_equal(again.pos, given)
     assert again.headline["pos_final"] == 0.8 and again.headline["t50"] is None
+    rows = team_rows(again.result, again.scenario, again.summary)
+    assert [r.pos_share for r in rows] == [0.1, 0.2, 0.3, 0.2]
     html = write_report(folder).read_text(encoding="utf-8")
     assert '<div class="value">0.800</div><div class="label">POS at the horizon' in html
 
@@ -409,7 +411,7 @@ def test_pos_comes_from_the_pos_column_or_from_the_mean_uncertainty(hsds_run, tm
 def test_team_shares_of_pos_add_up_and_follow_the_search_update(hsds_run):
     run = read_run(hsds_run)
     res = run.result
-    rows = team_rows(res, run.scenario)
+    rows = team_rows(res, run.scenario, {})
     shares = np.array([r.pos_share for r in rows])
     assert np.all(shares >= 0)
     assert shares.sum() == pytest.approx(run.pos[-1], abs=1e-5)
@@ -551,3 +553,31 @@ def test_cli_report(hsds_run, tmp_path):
     assert (folder / REPORT).stat().st_size < 6_000_000
     r = runner.invoke(app, ["report", str(tmp_path / "nothing")])
     assert r.exit_code == 1 and "is not a folder" in r.output
+
+
+def test_long_fine_runs_are_decimated_to_fit(tmp_path):
+    """More instants than the slider shows and more cells than are drawn: the report
+    stores MAX_FRAMES positions, densities on MAX_CELLS per side, each distinct one once."""
+    grid = gv.Grid.square(10.0, 110)
+    res = gv.simulate(
+        grid,
+        [gv.GaussianSensor(0.8, a) for a in (0.6, 0.08, 0.05, 0.2)],
+        np.array([[1.0, 1.0], [1.5, 1.0], [1.0, 1.5], [1.5, 1.5]]),
+        grid.uniform(),
+        strategy="hsds",
+        control=gv.Proportional(0.5),
+        tolerance=0.1,
+        target=0.05,
+        max_time=80,
+    )
+    assert res.time.size > MAX_FRAMES
+    path = write_report(write_run(res, None, tmp_path / "run", figures=False))
+    html = path.read_text(encoding="utf-8")
+    payload = html.split('<script type="application/json" id="frames-trajectories">')[1]
+    frames = json.loads(payload.split("</script>")[0])
+    assert len(frames["index"]) == MAX_FRAMES
+    assert frames["index"][0] == 0 and frames["index"][-1] == res.time.size - 1
+    assert frames["density"]["shape"] == [MAX_CELLS, MAX_CELLS]
+    shown = res.search_count[frames["index"]]
+    assert len(frames["density"]["levels"]) == len(np.unique(shown))
+    assert path.stat().st_size < 7_000_000

@@ -14,6 +14,7 @@ from numpy.typing import NDArray
 import gvsearch as gv
 
 from ._read import Comparison, Run, Sweep
+from ._team import VORONOI
 
 __all__ = [
     "MAX_CELLS",
@@ -131,7 +132,9 @@ def pos_figure(run: Run):
             col=col,
             secondary_y=True,
         )
-        fig.update_xaxes(title_text=xlabel, row=1, col=col)
+        # Searches are counts: whole-number ticks even when there are few of them.
+        ticks = {"dtick": max(1, math.ceil(int(k[-1]) / 10))} if col == 2 else {}
+        fig.update_xaxes(title_text=xlabel, row=1, col=col, **ticks)
         fig.update_yaxes(title_text="POS", range=[0, 1.02], row=1, col=col, secondary_y=False)
         fig.update_yaxes(
             title_text="mean uncertainty",
@@ -297,10 +300,14 @@ def trajectory_figure(run: Run) -> Animated:
                 },
             )
         )
+        # Other strategies' searches do not follow the partition: no cells drawn then.
+        voronoi = result.strategy in VORONOI
         cells = [
             _boundaries(
                 coarse, gv.partition(coarse, result.positions[i, :, :2], result.sensors).labels
             )
+            if voronoi
+            else np.empty((0, 2), np.float32)
             for i in at
         ]
         data.append(

@@ -35,11 +35,13 @@ _STRATEGIES = {
 }
 
 
-def _interval(values: list[float]) -> str:
+def _interval(values: list[tuple[float, float]]) -> str:
     return " × ".join(f"[{a:g}, {b:g}]" for a, b in values)
 
 
 def _density_words(density: dict[str, Any]) -> str:
+    if not density:  # a run written without its scenario
+        return "its initial uncertainty"
     kind = density.get("kind", "uniform")
     if kind == "uniform":
         return f"a uniform initial uncertainty φ0 = {density.get('value', 1.0):g}"
@@ -56,11 +58,12 @@ def _density_words(density: dict[str, Any]) -> str:
 
 def _control_words(control: dict[str, Any]) -> str:
     law = control.get("law", "proportional")
+    gain = fmt(control.get("gain"), "g")
     if law == "saturated":
-        return f"saturated proportional control (gain {control.get('gain', 0.5):g})"
+        return f"saturated proportional control (gain {gain})"
     if law == "constant_speed":
         return "constant-speed control"
-    return f"proportional control (gain {control.get('gain', 0.5):g})"
+    return f"proportional control (gain {gain})"
 
 
 def scenario_words(run: Run) -> list[str]:
@@ -80,7 +83,8 @@ def scenario_words(run: Run) -> list[str]:
     strategy = _STRATEGIES.get(s["strategy"], str(s["strategy"]).upper())
     lines.append(
         f"{result.n_agents} agents search {where} with {strategy}, "
-        f"under {_control_words(sc.get('control', {}))}, from "
+        f"under {_control_words(sc.get('control') or result.settings.get('control', {}))}, "
+        "from "
         f"{_density_words(sc.get('density', {}))}."
     )
     st = sc.get("strategy", {})
@@ -115,7 +119,7 @@ def _run_sections(page: Page, run: Run, *, tiles: str | None, prefix: str = "") 
     page.cards(_headline_cards(run))
     page.heading("Team")
     colors = figs.agent_colors(run.result.n_agents)
-    rows = team_rows(run.result, run.scenario)
+    rows = team_rows(run.result, run.scenario, run.summary)
     page.raw(
         table(
             ["agent", "sensor", "speed", "distance", "duration", "searches", "share of POS"],
@@ -136,8 +140,8 @@ def _run_sections(page: Page, run: Run, *, tiles: str | None, prefix: str = "") 
     )
     if rows and rows[0].pos_share is None:
         page.paragraph(
-            "Shares of POS need the density at every search; this run kept none "
-            "(save_phi = 'none').",
+            "Shares of POS need the density at every search (this run kept none: "
+            "save_phi = 'none'), or summary.json's pos_share.",
             cls="note",
         )
     else:

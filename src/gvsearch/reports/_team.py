@@ -10,7 +10,10 @@ from numpy.typing import NDArray
 
 import gvsearch as gv
 
-__all__ = ["TeamRow", "pos_shares", "team_rows"]
+__all__ = ["VORONOI", "TeamRow", "pos_shares", "team_rows"]
+
+#: Strategies whose searches act on the generalized Voronoi partition of the agents.
+VORONOI = ("hsds", "hcds")
 
 
 def pos_shares(result: gv.SearchResult) -> tuple[NDArray[np.float64], NDArray[np.int64]] | None:
@@ -65,8 +68,7 @@ class TeamRow:
     pos_share: float | None
 
 
-def _speed(scenario: dict[str, Any], agent: int) -> str:
-    control = scenario.get("control", {})
+def _speed(scenario: dict[str, Any], control: dict[str, Any], agent: int) -> str:
     agents = scenario.get("agents")
     own = agents[agent] if isinstance(agents, list) and agent < len(agents) else {}
     law = control.get("law", "proportional")
@@ -80,12 +82,23 @@ def _speed(scenario: dict[str, Any], agent: int) -> str:
     return f"gain {gain:g} × distance" if gain is not None else "proportional"
 
 
-def team_rows(result: gv.SearchResult, scenario: dict[str, Any]) -> list[TeamRow]:
+def team_rows(
+    result: gv.SearchResult, scenario: dict[str, Any], summary: dict[str, Any]
+) -> list[TeamRow]:
     """The team table of a run: one row per agent.
 
     ``duration`` is the time of the agent's last move (0 for an agent that never moved).
+    Shares of POS are ``summary.json``'s ``pos_share`` when it has them, else computed
+    by :func:`pos_shares` for the Voronoi strategies (HSDS, HCDS); searches per agent
+    are those at which its cell was not empty (for other strategies, every search).
     """
-    split = pos_shares(result)
+    split = pos_shares(result) if result.strategy in VORONOI else None
+    given = summary.get("pos_share")
+    if isinstance(given, list) and len(given) == result.n_agents:
+        counts = split[1] if split else np.full(result.n_agents, result.n_searches)
+        split = (np.asarray(given, dtype=float), counts)
+    # A run saved without its scenario still records its control law.
+    control = scenario.get("control") or result.settings.get("control", {})
     moved = np.any(np.diff(result.positions, axis=0) != 0, axis=2)  # (n_steps, n_agents)
     rows = []
     for a in range(result.n_agents):
@@ -94,7 +107,7 @@ def team_rows(result: gv.SearchResult, scenario: dict[str, Any]) -> list[TeamRow
             TeamRow(
                 agent=a,
                 sensor=result.sensors[a].describe(),
-                speed=_speed(scenario, a),
+                speed=_speed(scenario, control, a),
                 distance=float(result.path_length[a]),
                 duration=float(result.time[steps[-1] + 1] - result.time[0]) if steps.size else 0.0,
                 searches=None if split is None else int(split[1][a]),
