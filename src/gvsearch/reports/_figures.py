@@ -239,10 +239,10 @@ class Animated:
 def trajectory_figure(run: Run) -> Animated:
     """Agents over the partition and the density, with a time slider.
 
-    Traces: density (0) and cell boundaries (1) for 2-D runs, then one trail per agent,
-    the agents, and the start markers. 3-D runs are drawn projected onto the x-y plane
-    without density or cells. The density changes only at searches, so each distinct
-    one is stored once.
+    Traces: density (0) and, for HSDS and HCDS, cell boundaries (1) for 2-D runs, then
+    one trail per agent, the agents, and the start markers. 3-D runs are drawn
+    projected onto the x-y plane without density or cells. The density changes only at
+    searches, so each distinct one is stored once.
     """
     import plotly.graph_objects as go
 
@@ -300,16 +300,21 @@ def trajectory_figure(run: Run) -> Animated:
                 },
             )
         )
-        # Other strategies' searches do not follow the partition: no cells drawn then.
-        voronoi = result.strategy in VORONOI
+        frames["density"] = {
+            "trace": 0,
+            "shape": list(levels[0].shape),
+            "levels": [_b64(z) for z in levels],
+            "level": level.tolist(),
+        }
+    # Other strategies' searches do not follow the partition: no cells drawn for them.
+    if flat and result.strategy in VORONOI:
         cells = [
             _boundaries(
                 coarse, gv.partition(coarse, result.positions[i, :, :2], result.sensors).labels
             )
-            if voronoi
-            else np.empty((0, 2), np.float32)
             for i in at
         ]
+        frames["cells"] = {"trace": len(data), "points": [_b64(c) for c in cells]}
         data.append(
             go.Scatter(
                 x=cells[0][:, 0],
@@ -321,13 +326,6 @@ def trajectory_figure(run: Run) -> Animated:
                 showlegend=False,
             )
         )
-        frames["density"] = {
-            "trace": 0,
-            "shape": list(levels[0].shape),
-            "levels": [_b64(z) for z in levels],
-            "level": level.tolist(),
-        }
-        frames["cells"] = {"trace": 1, "points": [_b64(c) for c in cells]}
     i0 = int(at[0])
     frames["trails"] = list(range(len(data), len(data) + n))
     for a in range(n):

@@ -146,7 +146,6 @@ class Page:
         self.title = title
         self.meta = meta
         self.parts: list[str] = []
-        self.figures: list[str] = []
 
     def heading(self, text: str) -> None:
         self.parts.append(f"<h2>{html.escape(text)}</h2>")
@@ -198,7 +197,6 @@ class Page:
         self.parts.append(
             f'<div class="figure" data-figure="{html.escape(name)}">{div}{slider}</div>'
         )
-        self.figures.append(name)
 
     def render(self) -> str:
         from plotly.offline import get_plotlyjs
@@ -214,7 +212,7 @@ class Page:
             f"<style>{_CSS}</style>\n"
             f'<script type="text/javascript">{get_plotlyjs()}</script>\n'
             f"<script>{_SLIDER_JS}</script>\n"
-            f'</head><body><main data-figures="{" ".join(self.figures)}">\n'
+            "</head><body><main>\n"
             f'<h1>{title}</h1>\n<p class="meta">{html.escape(self.meta)}</p>\n'
             + "\n".join(self.parts)
             + "\n</main></body></html>\n"
