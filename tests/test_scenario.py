@@ -120,7 +120,7 @@ components = [{ mean = [5.0, 5.0], sigma = 1.0, weight = 2.0 },
             ("alpha = 0.08", "alpha = -1"),
             r"agents\[1\].sensor.alpha: Input should be greater than 0 \(got -1\)",
         ),
-        (('name = "hcds"', 'name = "greedy"'), r"strategy.name: .*'hsds' or 'hcds'.*greedy"),
+        (('name = "hcds"', 'name = "spiral"'), r"strategy.name: .*'hsds', 'hcds'.*spiral"),
         (("target = 0.3", "target = 0.3\ntargte = 2"), "strategy.targte: unknown key"),
         (("cells = [40, 40]", 'cells = ["a", 40]'), r"domain.cells\[0\]:.*integer.*'a'"),
         (

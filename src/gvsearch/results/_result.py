@@ -63,6 +63,10 @@ class SearchResult:
         ``SimulationOptions.from_dict(result.settings)`` gives the options object back.
     mask : ndarray of bool of shape ``grid.shape``, optional
         Cells of the search space when it is not the whole box (None: all cells).
+    removed : ndarray of shape (n_times, n_agents), optional
+        Uncertainty (phi times volume) each agent's search removed at each instant,
+        credited to the agent owning each cell; zero where no search (None: not
+        recorded, as in files of gvsearch 0.2).
     """
 
     grid: Grid
@@ -81,6 +85,7 @@ class SearchResult:
     phi_snapshots: NDArray[np.float32]
     settings: dict[str, Any] = field(default_factory=dict)
     mask: NDArray[np.bool_] | None = None
+    removed: NDArray[np.float64] | None = None
 
     # ------------------------------------------------------------------ metrics
 
@@ -157,7 +162,85 @@ class SearchResult:
             "searches_to_target": self.searches_to_target,
             "path_length": [float(x) for x in self.path_length],
             "n_inactive": self.n_inactive,
+            "pos_final": self.pos_final,
+            "t50": self.t50,
+            "t90": self.t90,
+            "expected_time_to_find": self.expected_time_to_find,
+            "pos_share": None if self.pos_share is None else [float(x) for x in self.pos_share],
         }
+
+    # ------------------------------------------------------------------ search theory
+
+    @cached_property
+    def pos(self) -> NDArray[np.float64]:
+        """Probability of success ``POS(t) = 1 - sum(phi_t) / sum(phi_0)``, shape (n_times,).
+
+        With the prior normalized to 1 over the search space, the probability that a
+        target drawn from it has been detected by each instant (0 everywhere when the
+        prior is zero).
+        """
+        m0 = float(self.mean_uncertainty[0])
+        if m0 <= 0.0:
+            return np.zeros_like(self.mean_uncertainty)
+        return 1.0 - self.mean_uncertainty / m0
+
+    @property
+    def pos_final(self) -> float:
+        """POS at the last instant (the horizon)."""
+        return float(self.pos[-1])
+
+    def time_to_pos(self, level: float) -> float | None:
+        """First time POS reached ``level`` (in (0, 1]), or None if it never did."""
+        if not 0.0 < level <= 1.0:
+            raise ValueError(f"level must lie in (0, 1], got {level!r}")
+        # A hair of slack: POS = 1 - m_t/m_0 rounds, and a level reached exactly counts.
+        hit = np.flatnonzero(self.pos >= level - 1e-12)
+        return float(self.time[hit[0]]) if hit.size else None
+
+    @property
+    def t50(self) -> float | None:
+        """First time POS reached 0.5, or None."""
+        return self.time_to_pos(0.5)
+
+    @property
+    def t90(self) -> float | None:
+        """First time POS reached 0.9, or None."""
+        return self.time_to_pos(0.9)
+
+    @property
+    def expected_time_to_find(self) -> float:
+        """Expected time to find the target, restricted to the horizon: ``E[min(T, t_end)]``.
+
+        A target is found at the first instant whose search detects it, so
+        ``P(T <= t) = POS(t)`` and ``E[min(T, t_end)] = sum_k (t_k - t_{k-1}) (1 - POS(t_{k-1}))``.
+        Read it with :attr:`pos_final`: a target not found by the horizon counts as
+        found at the horizon, never dropped.
+        """
+        return float(np.sum(np.diff(self.time) * (1.0 - self.pos[:-1])))
+
+    @cached_property
+    def pod_map(self) -> NDArray[np.float64]:
+        """Cumulative probability of detection of each cell, ``1 - phi_t / phi_0``.
+
+        Shape ``grid.shape``; 0 where the prior is zero (outside the space, or no prior).
+        """
+        phi0 = self.phi_snapshots[0].astype(np.float64)
+        safe = np.where(phi0 > 0, phi0, 1.0)
+        return np.where(phi0 > 0, np.clip(1.0 - self.phi / safe, 0.0, 1.0), 0.0)
+
+    @cached_property
+    def pos_share(self) -> NDArray[np.float64] | None:
+        """Each agent's part of :attr:`pos_final`, shape (n_agents,); sums to it.
+
+        None for results without per-agent records.
+        """
+        if self.removed is None:
+            return None
+        n_cells = self.grid.n_cells if self.mask is None else int(np.count_nonzero(self.mask))
+        prior = float(self.mean_uncertainty[0]) * n_cells * self.grid.cell_volume
+        if prior <= 0.0:
+            return np.zeros(self.n_agents)
+        return self.removed.sum(axis=0) / prior
 
     # ------------------------------------------------------------------ figures
 
@@ -199,6 +282,7 @@ class SearchResult:
             "time": self.time,
             "mean_uncertainty": self.mean_uncertainty,
             "searched": self.searched.astype(np.int8),
+            "pos": self.pos,
         }
 
     # ------------------------------------------------------------------ xarray
@@ -236,6 +320,8 @@ class SearchResult:
         }
         if self.mask is not None:
             data["mask"] = (axes, self.mask.astype(np.int8))
+        if self.removed is not None:
+            data["removed"] = (("time", "agent"), self.removed)
         coords = {
             "time": self.time,
             "agent": np.arange(self.n_agents),
@@ -280,6 +366,7 @@ class SearchResult:
             phi_snapshots=ds["phi_snapshots"].values.astype(np.float32),
             settings=json.loads(ds.attrs["settings"]),
             mask=ds["mask"].values.astype(bool) if "mask" in ds else None,
+            removed=ds["removed"].values.astype(np.float64) if "removed" in ds else None,
         )
 
     def save(self, path: str | os.PathLike[str]) -> Path:

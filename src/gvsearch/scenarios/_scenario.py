@@ -8,6 +8,7 @@ every problem is reported as a :class:`ScenarioError` naming the key path and va
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import re
@@ -29,6 +30,7 @@ from pydantic import (
     Tag,
     ValidationError,
     field_validator,
+    model_serializer,
     model_validator,
 )
 
@@ -37,6 +39,7 @@ from ..space._grid import Grid
 from ..strategies._control import ConstantSpeed, ControlLaw, Proportional, Saturated
 from ..strategies._options import SimulationOptions
 from ..strategies._simulation import Simulation
+from ..strategies._strategy import STRATEGIES, Strategy
 
 __all__ = ["Scenario", "ScenarioError", "from_dict", "load_scenario"]
 
@@ -293,14 +296,55 @@ Agents = Annotated[
 
 
 class StrategySpec(_Model):
-    """Which strategy, and when it searches and stops."""
+    """Which strategy, its own parameters, and when it searches and stops.
 
-    name: Literal["hsds", "hcds"]
+    Keys that are fields of the named strategy class (a baseline's ``speed``,
+    ``seed``, ...) are its parameters; files carry them flat in ``[strategy]``.
+    """
+
+    name: str
     tolerance: NonNegativeFloat = 0.01
     target: NonNegativeFloat = 0.05
     max_time: NonNegativeFloat = 500.0
     dt: PositiveFloat = 1.0
     max_deploy_steps: PositiveInt | None = None
+    detection: Literal["owner", "independent"] = "owner"
+    params: dict[str, Any] = {}
+
+    @model_validator(mode="before")
+    @classmethod
+    def _split_params(cls, data: Any) -> Any:
+        if not isinstance(data, dict) or data.get("name") not in STRATEGIES:
+            return data
+        own = {f.name for f in dataclasses.fields(STRATEGIES[data["name"]])}  # type: ignore[arg-type]
+        data = dict(data)
+        params = {**data.pop("params", {}), **{k: data.pop(k) for k in list(data) if k in own}}
+        return {**data, "params": params}
+
+    @field_validator("name")
+    @classmethod
+    def _registered(cls, v: str) -> str:
+        if v not in STRATEGIES:
+            names = ", ".join(repr(n) for n in STRATEGIES)
+            raise ValueError(f"must be one of {names}, got {v!r}")
+        return v
+
+    @model_validator(mode="after")
+    def _buildable(self) -> StrategySpec:
+        self.build()
+        return self
+
+    @model_serializer(mode="wrap")
+    def _flat(self, handler: Any) -> dict[str, Any]:
+        data = handler(self)
+        return {**data, **data.pop("params", {})}
+
+    def build(self) -> Strategy:
+        """The strategy object (raises ValueError naming a bad parameter)."""
+        try:
+            return STRATEGIES[self.name](**self.params)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{self.name} parameters: {exc}") from None
 
 
 class ControlSpec(_Model):
@@ -430,7 +474,7 @@ class Scenario(_Model):
         """The scenario's :class:`~gvsearch.SimulationOptions`; ``overrides`` replace fields."""
         s = self.strategy
         opts = SimulationOptions(
-            strategy=s.name,
+            strategy=s.build(),
             control=self.control_law(),
             dt=s.dt,
             tolerance=s.tolerance,
@@ -439,6 +483,7 @@ class Scenario(_Model):
             max_deploy_steps=s.max_deploy_steps,
             save_phi=self.output.save_phi,
             backend=self.backend,
+            detection=s.detection,
         )
         return opts.replace(**overrides) if overrides else opts
 

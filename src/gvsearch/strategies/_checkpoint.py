@@ -25,7 +25,16 @@ if TYPE_CHECKING:
 
 __all__ = ["read_checkpoint", "signature", "write_checkpoint"]
 
-_RECORDS = ("time", "positions", "centroids", "mass", "mean_uncertainty", "searched", "objective")
+_RECORDS = (
+    "time",
+    "positions",
+    "centroids",
+    "mass",
+    "mean_uncertainty",
+    "searched",
+    "objective",
+    "removed",
+)
 
 
 def signature(sim: Simulation) -> str:
@@ -103,6 +112,7 @@ def read_checkpoint(sim: Simulation, path: str | os.PathLike[str]) -> None:
         "mean_uncertainty": (t,),
         "searched": (t,),
         "objective": (t,),
+        "removed": (t, n),
     }
     for key, shape in shapes.items():
         _check(path, state, f"rec_{key}", shape)

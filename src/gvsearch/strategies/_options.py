@@ -9,6 +9,7 @@ from typing import Any, Literal
 
 from .._validate import check_number
 from ..core._backends import check_backend
+from ..core._detection import DETECTION_RULES, Detection
 from ._control import ControlLaw, Proportional, control_from_dict
 from ._strategy import Strategy, make_strategy, strategy_from_dict
 
@@ -45,6 +46,10 @@ class SimulationOptions:
     save_phi : {"searches", "all", "none"}, default "searches"
         Which densities to keep as snapshots (float32) besides the initial one.
     backend : {"numba", "numpy"}, default "numba"
+    detection : {"owner", "independent"}, default "owner"
+        Who searches a cell: only the agent owning it (the paper, ``phi * f_best``
+        removed) or every sensor that reaches it, independently
+        (``phi * prod_i beta_i`` left); see :mod:`gvsearch.core._detection`.
 
     Raises
     ------
@@ -61,6 +66,7 @@ class SimulationOptions:
     max_deploy_steps: int | None = None
     save_phi: SavePhi = "searches"
     backend: str = "numba"
+    detection: Detection = "owner"
 
     def __post_init__(self) -> None:
         put = object.__setattr__
@@ -83,6 +89,8 @@ class SimulationOptions:
                 f"save_phi must be 'none', 'searches' or 'all', got {self.save_phi!r}"
             )
         check_backend(self.backend)
+        if self.detection not in DETECTION_RULES:
+            raise ValueError(f"detection must be 'owner' or 'independent', got {self.detection!r}")
 
     @property
     def n_steps_max(self) -> int:
@@ -106,6 +114,7 @@ class SimulationOptions:
             "max_deploy_steps": self.max_deploy_steps,
             "save_phi": self.save_phi,
             "backend": self.backend,
+            "detection": self.detection,
         }
 
     @classmethod

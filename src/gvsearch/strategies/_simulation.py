@@ -11,13 +11,14 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ..core._detection import Detection, independent_search
 from ..core._partition import PassResult, check_positions, evaluate
 from ..core._sensors import Sensor, check_sensors
 from ..core._team import Team, Workspace, check_can_search
@@ -58,6 +59,7 @@ def simulate(
     max_deploy_steps: int | None = None,
     save_phi: SavePhi = "searches",
     backend: str = "numba",
+    detection: Detection = "owner",
     progress: Callable[[Progress], None] | None = None,
 ) -> SearchResult:
     """Simulate a heterogeneous multi-agent search.
@@ -72,7 +74,8 @@ def simulate(
         One per agent; all must be able to search.
     phi0 : array_like of shape ``grid.shape``
         Initial uncertainty density, values in [0, 1] (zero outside the space's mask).
-    strategy, control, dt, tolerance, target, max_time, max_deploy_steps, save_phi, backend
+    strategy, control, dt, tolerance, target, max_time, max_deploy_steps, save_phi, backend, \
+detection
         The fields of :class:`SimulationOptions` (``control=None``: ``Proportional(0.5)``).
     progress : callable, optional
         Called with a :class:`Progress` after every time instant.
@@ -100,6 +103,7 @@ def simulate(
         max_deploy_steps=max_deploy_steps,
         save_phi=save_phi,
         backend=backend,
+        detection=detection,
         **({} if control is None else {"control": control}),
     )
     return Simulation(space, positions, sensors, phi0, options=options).run(progress=progress)
@@ -197,6 +201,7 @@ class Simulation:
         self.records: dict[str, list[Any]] = {k: [] for k in _RECORDED}
         self.snap_time: list[float] = [0.0]
         self.snaps: list[NDArray[np.float32]] = [phi.astype(np.float32)]
+        self._removed = self._no_removal
         self.current = self._evaluate(search=False)
         self._record(searched=False, before=self.current)
         self.state = self.strategy.start(self)
@@ -225,7 +230,21 @@ class Simulation:
         return self.options.to_dict()
 
     def _evaluate(self, *, search: bool) -> PassResult:
-        res = evaluate(
+        # A copy: a backend may write the searched density over its input buffer.
+        before = self.phi.copy() if search else self.phi
+        independent = search and self.options.detection == "independent"
+        res = self._pass(search=search and not independent)
+        if independent:
+            # The kernel applies the owner rule only: search here, then take the
+            # centroids of the searched density from a second pass.
+            self.phi = independent_search(self.grid, self.pos, self.team, before)
+            res = replace(self._pass(search=False), objective=res.objective)
+        self.phi = res.phi
+        self._removed = self._removed_by_agent(before, res) if search else self._no_removal
+        return res
+
+    def _pass(self, *, search: bool) -> PassResult:
+        return evaluate(
             self.domain,
             self.pos,
             self.team,
@@ -234,8 +253,21 @@ class Simulation:
             backend=self.options.backend,
             workspace=self.workspace,
         )
-        self.phi = res.phi
-        return res
+
+    @property
+    def _no_removal(self) -> NDArray[np.float64]:
+        return np.zeros(self.pos.shape[0])
+
+    def _removed_by_agent(
+        self, before: NDArray[np.float64], res: PassResult
+    ) -> NDArray[np.float64]:
+        # Each cell's removed uncertainty is credited to the agent owning it (under the
+        # independent rule too: there, co-searching sensors add to the owner's share).
+        labels = res.partition.labels
+        own = labels >= 0
+        gone = (before - res.phi)[own]
+        per_agent = np.bincount(labels[own], weights=gone, minlength=self.pos.shape[0])
+        return per_agent * self.grid.cell_volume
 
     def _mean(self) -> float:
         # phi is zero outside the domain's cells, so the plain sum is the sum over them.
@@ -253,6 +285,7 @@ class Simulation:
         rec["mean_uncertainty"].append(self._mean())
         rec["searched"].append(searched)
         rec["objective"].append(before.objective)
+        rec["removed"].append(self._removed.copy())
 
     def _snapshot(self) -> None:
         # Called once an instant is settled (after its search, if any).
@@ -381,7 +414,17 @@ class Simulation:
             snapshot_time=np.asarray(snap_time, dtype=np.float64),
             phi_snapshots=np.stack(snaps),
             settings=self.settings,
+            removed=np.stack(rec["removed"]),
         )
 
 
-_RECORDED = ("time", "positions", "centroids", "mass", "mean_uncertainty", "searched", "objective")
+_RECORDED = (
+    "time",
+    "positions",
+    "centroids",
+    "mass",
+    "mean_uncertainty",
+    "searched",
+    "objective",
+    "removed",
+)
