@@ -340,6 +340,112 @@ def sweep(
 
 
 @app.command()
+def targets(
+    scenario: Annotated[Path, typer.Argument(help="Scenario TOML file.")],
+    n: Annotated[int, typer.Option("--n", help="Targets to draw from the prior.", min=1)] = 10_000,
+    seed: Annotated[int, typer.Option(help="Seed of the draws.")] = 0,
+    out: Annotated[
+        Path | None, typer.Option("--out", "-o", help="Also write the curves to this CSV.")
+    ] = None,
+    rows: Annotated[int, typer.Option(help="Instants to print.", min=2)] = 12,
+) -> None:
+    """Monte Carlo check of POS(t): run SCENARIO, draw N targets from its prior, detect
+    each at every search with the agents' detection probabilities, and print the found
+    fraction against POS(t) with 95 % binomial bands.
+
+    Exits 1 if POS leaves the 99 % simultaneous (DKW) band of the found fraction.
+    """
+    import numpy as np
+
+    from ..runs._outputs import _write_csv
+    from ..runs._runner import run as run_scenario
+    from ..studies._targets import check_targets
+
+    try:
+        sc = load_scenario(scenario)
+        res = run_scenario(sc, save_phi="none")
+        check = check_targets(res, n=n, seed=seed, phi0=sc.initial_density())
+    except ScenarioError as exc:
+        _fail(f"{scenario}:\n{exc}", code=2)
+    except ValueError as exc:
+        _fail(str(exc))
+    if out is not None:
+        from .._io import atomic_write
+
+        atomic_write(out, lambda tmp: _write_csv(tmp, check.table()))
+    idx = np.unique(np.linspace(0, check.time.size - 1, rows).round().astype(int))
+    typer.echo(f"{'time':>8} {'POS':>8} {'found':>8}  95 % band")
+    for i in idx:
+        typer.echo(
+            f"{check.time[i]:8g} {check.pos[i]:8.4f} {check.found[i]:8.4f}  "
+            f"[{check.low[i]:.4f}, {check.high[i]:.4f}]"
+        )
+    verdict = "agree" if check.agrees else "DISAGREE"
+    typer.echo(
+        f"{n} targets: max |found - POS| = {check.max_deviation:.4f}; "
+        f"{check.confidence:.0%} simultaneous band ±{check.band:.4f}: {verdict}"
+    )
+    if not check.agrees:
+        raise typer.Exit(1)
+
+
+@app.command()
+def compare(
+    scenario: Annotated[Path, typer.Argument(help="Scenario TOML file.")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Folder for the comparison.")],
+    strategies: Annotated[
+        str | None,
+        typer.Option(help="Comma-separated strategy names [all: hsds,hcds,lawnmower,...]."),
+    ] = None,
+    replicates: Annotated[int, typer.Option(help="Runs of each randomized strategy.", min=1)] = 1,
+    speed: Annotated[
+        float | None,
+        typer.Option(help="Top speed of every agent (saturated control for all strategies)."),
+    ] = None,
+    horizon: Annotated[
+        float | None, typer.Option(help="Search until this time [the scenario's max_time].")
+    ] = None,
+    seed: Annotated[int, typer.Option(help="Seed of the first replicate.")] = 0,
+    figures: Annotated[bool, typer.Option("--figures/--no-figures", help="Write PNGs.")] = True,
+    overwrite: Annotated[
+        bool, typer.Option("--overwrite", help="Replace OUT if it already holds files.")
+    ] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress lines.")] = False,
+) -> None:
+    """Run HSDS, HCDS and the baselines (lawnmower, expanding square, random walk,
+    greedy) on the same team, speeds and horizon; write compare.csv, compare.png,
+    compare.md and one run folder per strategy into OUT.
+    """
+    from ..studies._compare import compare as run_compare
+
+    _agg()
+    names = None if strategies is None else [x.strip() for x in strategies.split(",") if x.strip()]
+    say = None if quiet else lambda m: err.print(f"  {m}", highlight=False)
+    try:
+        cmp = run_compare(
+            scenario,
+            out,
+            strategies=names,
+            replicates=replicates,
+            speed=speed,
+            horizon=horizon,
+            seed=seed,
+            figures=figures,
+            overwrite=overwrite,
+            progress=say,
+        )
+    except ScenarioError as exc:
+        _fail(f"{scenario}:\n{exc}", code=2)
+    except FileExistsError as exc:
+        _fail(f"{exc.args[0].replace('pass overwrite', 'pass --overwrite')}")
+    except ValueError as exc:
+        _fail(str(exc), code=2)
+    for m, (best, value, _, _) in cmp.winners().items():
+        typer.echo(f"{m}: {' = '.join(best)} ({value:.6g})")
+    typer.echo(f"results in {out}/")
+
+
+@app.command()
 def bench(
     repeat: Annotated[int, typer.Option(help="Timed repetitions per case.", min=1)] = 15,
     quick: Annotated[bool, typer.Option(help="Smaller problems, for a fast look.")] = False,
