@@ -440,3 +440,25 @@ def test_targets_command_agrees(tmp_path):
     assert "agree" in r.output
     with (tmp_path / "t.csv").open() as fh:
         assert next(csv.reader(fh)) == ["time", "pos", "found", "found_lo", "found_hi"]
+
+
+def test_sweep_summaries_count_censored_runs_at_their_horizon():
+    pd = pytest.importorskip("pandas")
+    from gvsearch.studies._stats import summarize
+
+    table = pd.DataFrame(
+        {
+            "status": ["ok", "ok", "ok", "failed"],
+            "time_to_target": [10.0, math.nan, 20.0, math.nan],
+            "t90": [5.0, math.nan, math.nan, math.nan],
+            "final_time": [10.0, 60.0, 20.0, math.nan],
+            "n_searches": [10, 60, 20, 0],
+        }
+    )
+    rows = summarize(table, []).set_index("metric")
+    ttt = rows.loc["time_to_target"]
+    assert (ttt["count"], ttt["reached"], ttt["failed"]) == (3, 2, 1)
+    assert ttt["mean"] == pytest.approx(30.0)  # restricted mean: the censored run at 60
+    t90 = rows.loc["t90"]
+    assert (t90["count"], t90["reached"]) == (3, 1)
+    assert t90["mean"] == pytest.approx((5 + 60 + 20) / 3)

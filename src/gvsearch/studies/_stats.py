@@ -20,12 +20,30 @@ METRICS = (
     "max_path_length",
     "n_inactive",
     "wall_time",
+    "pos_final",
+    "t50",
+    "t90",
+    "expected_time_to_find",
+    "final_time",
 )
+#: Metrics a run may never reach (NaN in runs.parquet), and the column that says
+#: how far it ran instead: summaries count those runs at that value (censored).
+CENSORED = {
+    "time_to_target": "final_time",
+    "searches_to_target": "n_searches",
+    "t50": "final_time",
+    "t90": "final_time",
+}
 
 
 def summarize(table, params: list[str]):
     """Per group of swept parameters and per metric: count, mean, std and a 95 %
     confidence interval of the mean (Student t), over the successful runs.
+
+    A run that never reached the target or a POS level is censored, not dropped: for
+    the metrics of :data:`CENSORED` it counts at its horizon (the time or searches it
+    ran), so ``mean`` is the restricted mean ``E[min(T, horizon)]``, and ``reached``
+    says how many of the ``count`` runs reached it.
 
     Parameters
     ----------
@@ -38,7 +56,8 @@ def summarize(table, params: list[str]):
     -------
     pandas.DataFrame
         Long format: the parameter columns, ``metric``, ``count``, ``mean``, ``std``,
-        ``ci95_low``, ``ci95_high``, plus ``failed`` (failed runs in the group).
+        ``ci95_low``, ``ci95_high``, ``failed`` (failed runs in the group) and
+        ``reached`` (runs with a value before censoring).
     """
     import pandas as pd
     from scipy import stats
@@ -51,6 +70,10 @@ def summarize(table, params: list[str]):
         ok = grp[grp["status"] == "ok"]
         for metric in METRICS:
             values = ok[metric].to_numpy(dtype=float) if metric in ok else np.empty(0)
+            reached = int(np.isfinite(values).sum())
+            limit = CENSORED.get(metric)
+            if limit is not None and limit in ok and metric in ok:
+                values = np.where(np.isfinite(values), values, ok[limit].to_numpy(dtype=float))
             values = values[np.isfinite(values)]
             n = values.size
             mean = float(values.mean()) if n else np.nan
@@ -66,6 +89,7 @@ def summarize(table, params: list[str]):
                     "ci95_low": mean - half,
                     "ci95_high": mean + half,
                     "failed": int((grp["status"] != "ok").sum()),
+                    "reached": reached,
                 }
             )
     return pd.DataFrame(rows)

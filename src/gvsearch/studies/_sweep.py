@@ -235,6 +235,11 @@ def execute(run: SweepRun) -> dict[str, Any]:
             "mean_path_length": float(path.mean()),
             "max_path_length": float(path.max()),
             "n_inactive": s["n_inactive"],
+            "pos_final": s["pos_final"],
+            "t50": _nan(s["t50"]),
+            "t90": _nan(s["t90"]),
+            "expected_time_to_find": s["expected_time_to_find"],
+            "final_time": s["final_time"],
         }
     except Exception as exc:
         row |= {"status": "failed", "error": f"{type(exc).__name__}: {exc}"}
