@@ -61,7 +61,7 @@ def test_run_writes_every_output(example, tmp_path):
     assert len(rows) - 1 == (summary["time_steps"] + 1) * summary["n_agents"]
     with (out / "uncertainty.csv").open() as fh:
         urows = list(csv.reader(fh))
-    assert urows[0] == ["time", "mean_uncertainty", "searched"]
+    assert urows[0] == ["time", "mean_uncertainty", "searched", "pos"]
     assert float(urows[-1][1]) == pytest.approx(summary["final_mean_uncertainty"])
     # The resolved scenario reproduces the run.
     again = gv.run(gv.load_scenario(out / "scenario.toml"))
