@@ -315,9 +315,14 @@ def _write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
             )
 
 
-def _fmt(v: float, metric: str = "") -> str:
+def _fmt(v: float, metric: str = "", *, margin: bool = False) -> str:
     if metric == "pos_final":
-        return f"{v:.6f}"
+        if margin and abs(v) < 1e-3:
+            return f"{v:.1e}"
+        if v >= 1.0 and not margin:
+            return "1"
+        # Near 1, what separates strategies is the probability of missing.
+        return f"1 - {1 - v:.1e}" if v > 0.9999 and not margin else f"{v:.4f}"
     return f"{v:.4f}" if abs(v) < 10 else f"{v:.1f}"
 
 
@@ -354,14 +359,17 @@ def _markdown(cmp: Comparison, sc: Scenario, speed: float | None) -> str:
         names = " = ".join(f"**{b}**" for b in best)
         margin = ""
         if second is not None and other is not None:
-            margin = f"; next {second} {_fmt(other, m)} (by {_fmt(abs(value - other), m)})"
+            margin = (
+                f"; next {second} {_fmt(other, m)} (by {_fmt(abs(value - other), m, margin=True)})"
+            )
         lines.append(f"- {m} ({better} wins): {names} {_fmt(value, m)}{margin}")
     lines += [
         "",
         "Times t50 / t90 are the first instants POS reached 0.5 / 0.9; a run that never "
         "reached the level counts as the horizon (the count says how many did). "
         "expected_time_to_find is E[min(T, horizon)]; distance is the team's total path "
-        "length. Intervals: 95 % over replicates of randomized strategies.",
+        "length. Intervals: 95 % over replicates of randomized strategies. Values within "
+        "1e-9 of each other tie.",
         "",
     ]
     return "\n".join(lines)
@@ -374,36 +382,42 @@ def plot_comparison(cmp: Comparison, path: Path) -> None:
 
     from .._io import atomic_write
 
-    fig, ax = plt.subplots(figsize=(7.5, 4.8))
-    t_max = 0.0
-    for sr in cmp.runs:
-        t = sr.results[0].time
-        curves = np.stack([r.pos for r in sr.results])
-        mean = curves.mean(axis=0)
-        # POS is constant between searches: steps, not slopes.
-        (line,) = ax.plot(t, mean, lw=1.8, label=sr.name, drawstyle="steps-post")
-        if len(sr.results) > 1:
-            ax.fill_between(
-                t,
-                curves.min(axis=0),
-                curves.max(axis=0),
-                color=line.get_color(),
-                alpha=0.2,
-                step="post",
-                label=f"{sr.name}: range of {len(sr.results)} runs",
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.8))
+    reached = []
+    for ax in axes:
+        for sr in cmp.runs:
+            t = sr.results[0].time
+            curves = np.stack([r.pos for r in sr.results])
+            # POS is constant between searches: steps, not slopes.
+            (line,) = ax.plot(
+                t, curves.mean(axis=0), lw=1.8, label=sr.name, drawstyle="steps-post"
             )
-        t99 = sr.results[0].time_to_pos(0.99)
-        t_max = max(t_max, cmp.horizon if t99 is None else t99)
-    t_max = min(cmp.horizon, 1.5 * t_max) if t_max > 0 else cmp.horizon
-    ref = np.linspace(0.0, t_max, 400)
-    ax.plot(ref, cmp.koopman(ref), "k--", lw=1.2, label="Koopman random search")
-    ax.plot(ref, cmp.perfect_sweep(ref), "k:", lw=1.4, label="perfect sweep (width W)")
-    ax.set_xlim(0, t_max)
-    ax.set_ylim(0, 1.02)
-    ax.set_xlabel("time")
-    ax.set_ylabel("probability of success POS(t)")
-    ax.grid(alpha=0.3)
-    ax.legend(loc="lower right", fontsize=8)
+            if len(sr.results) > 1:
+                ax.fill_between(
+                    t,
+                    curves.min(axis=0),
+                    curves.max(axis=0),
+                    color=line.get_color(),
+                    alpha=0.2,
+                    step="post",
+                    label=f"{sr.name}: range of {len(sr.results)} runs",
+                )
+            if ax is axes[0]:
+                reached += [r.time_to_pos(0.99) for r in sr.results]
+    done = [t for t in reached if t is not None]
+    zoom = min(cmp.horizon, 1.5 * max(done)) if done else cmp.horizon
+    for ax, t_max in zip(axes, (cmp.horizon, zoom)):
+        ref = np.linspace(0.0, t_max, 400)
+        ax.plot(ref, cmp.koopman(ref), "k--", lw=1.2, label="Koopman random search")
+        ax.plot(ref, cmp.perfect_sweep(ref), "k:", lw=1.4, label="perfect sweep (width W)")
+        ax.set_xlim(0, t_max)
+        ax.set_ylim(0, 1.02)
+        ax.set_xlabel("time")
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("probability of success POS(t)")
+    axes[0].set_title(f"up to the horizon t = {cmp.horizon:g}")
+    axes[1].set_title("until the runs that reach POS 0.99 do")
+    axes[1].legend(loc="lower right", fontsize=8)
     fig.tight_layout()
     atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
     plt.close(fig)
