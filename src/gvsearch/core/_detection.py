@@ -53,7 +53,7 @@ def independent_search_numpy(
     """
     q = grid.points()
     out = phi.ravel().copy()
-    for i, sensor in enumerate(team):
+    for i, sensor in enumerate(team.sensors):
         r = np.sqrt(np.sum((q - pos[i]) ** 2, axis=1))
         out *= 1.0 - sensor.effectiveness(r)
     return out.reshape(grid.shape)
@@ -69,10 +69,11 @@ def independent_search(
 
     Other sensors (custom node functions) use the reference.
     """
-    if not all(isinstance(s, GaussianSensor) for s in team):
+    gaussians = [s for s in team.sensors if isinstance(s, GaussianSensor)]
+    if len(gaussians) != len(team):
         return independent_search_numpy(grid, pos, team, phi)
-    k = np.array([s.k for s in team.sensors], dtype=np.float64)
-    alpha = np.array([s.alpha for s in team.sensors], dtype=np.float64)
+    k = np.array([s.k for s in gaussians], dtype=np.float64)
+    alpha = np.array([s.alpha for s in gaussians], dtype=np.float64)
     r2max = np.array([np.inf if s.radius is None else s.radius**2 for s in team.sensors])
     axes = [np.ascontiguousarray(a, dtype=np.float64) for a in grid.axes]
     flat = np.ascontiguousarray(phi, dtype=np.float64).ravel()

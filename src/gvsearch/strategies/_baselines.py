@@ -485,8 +485,8 @@ def _unit(v: NDArray[np.float64]) -> NDArray[np.float64]:
 def _directions(ndim: int, count: int) -> NDArray[np.float64]:
     """``count`` unit vectors spread evenly: a circle in 2-D, a Fibonacci sphere in 3-D."""
     if ndim == 2:
-        a = 2 * np.pi * np.arange(count) / count
-        return np.stack([np.cos(a), np.sin(a)], axis=1)
+        turn = 2 * np.pi * np.arange(count) / count
+        return np.stack([np.cos(turn), np.sin(turn)], axis=1)
     i = np.arange(count) + 0.5
     z = 1 - 2 * i / count
     r = np.sqrt(1 - z * z)

@@ -267,7 +267,7 @@ class Simulation:
         own = labels >= 0
         gone = (before - res.phi)[own]
         per_agent = np.bincount(labels[own], weights=gone, minlength=self.pos.shape[0])
-        return per_agent * self.grid.cell_volume
+        return np.asarray(per_agent * self.grid.cell_volume, dtype=np.float64)
 
     def _mean(self) -> float:
         # phi is zero outside the domain's cells, so the plain sum is the sum over them.
