@@ -406,7 +406,9 @@ def compare(
         float | None, typer.Option(help="Search until this time [the scenario's max_time].")
     ] = None,
     seed: Annotated[int, typer.Option(help="Seed of the first replicate.")] = 0,
-    figures: Annotated[bool, typer.Option("--figures/--no-figures", help="Write PNGs.")] = True,
+    figures: Annotated[
+        bool, typer.Option("--figures/--no-figures", help="Figures in each run folder.")
+    ] = True,
     overwrite: Annotated[
         bool, typer.Option("--overwrite", help="Replace OUT if it already holds files.")
     ] = False,

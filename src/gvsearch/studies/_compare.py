@@ -234,7 +234,7 @@ def compare(
         Time every run searches until (default: the scenario's ``max_time``).
     seed : int, default 0
     figures : bool, default True
-        Also the standard figures of each run folder, and compare.png.
+        Also the standard figures in each run folder (compare.png is always drawn).
     overwrite : bool, default False
     progress : callable, optional
         Called with a line of text as each run finishes.
@@ -298,8 +298,7 @@ def compare(
         with atomic_directory(out, overwrite=overwrite) as tmp:
             _write_csv(tmp / "compare.csv", cmp.rows())
             (tmp / "compare.md").write_text(_markdown(cmp, sc, speed), encoding="utf-8")
-            if figures:
-                plot_comparison(cmp, tmp / "compare.png")
+            plot_comparison(cmp, tmp / "compare.png")
             for sr in runs:
                 write_run(sr.results[0], sr.scenario, tmp / sr.name, figures=figures)
     return cmp
