@@ -404,7 +404,8 @@ def plot_comparison(cmp: Comparison, path: Path) -> None:
             if ax is axes[0]:
                 reached += [r.time_to_pos(0.99) for r in sr.results]
     done = [t for t in reached if t is not None]
-    zoom = min(cmp.horizon, 1.5 * max(done)) if done else cmp.horizon
+    # The race: twice the time the fastest run takes to POS 0.99.
+    zoom = min(cmp.horizon, 2.0 * min(done)) if done else cmp.horizon
     for ax, t_max in zip(axes, (cmp.horizon, zoom)):
         ref = np.linspace(0.0, t_max, 400)
         ax.plot(ref, cmp.koopman(ref), "k--", lw=1.2, label="Koopman random search")
@@ -415,7 +416,7 @@ def plot_comparison(cmp: Comparison, path: Path) -> None:
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("probability of success POS(t)")
     axes[0].set_title(f"up to the horizon t = {cmp.horizon:g}")
-    axes[1].set_title("until the runs that reach POS 0.99 do")
+    axes[1].set_title("zoom: twice the fastest time to POS 0.99")
     axes[1].legend(loc="lower right", fontsize=8)
     fig.tight_layout()
     atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
