@@ -77,4 +77,5 @@ class Workspace:
     def phi_out(self, phi_in: NDArray[np.float64]) -> NDArray[np.float64]:
         if not self._phi:
             self._phi = [np.empty(self._shape), np.empty(self._shape)]
-        return self._phi[1] if phi_in is self._phi[0] else self._phi[0]
+        # Backends hand in reshaped views of these buffers: compare memory, not identity.
+        return self._phi[1] if np.may_share_memory(phi_in, self._phi[0]) else self._phi[0]
