@@ -119,3 +119,44 @@ def test_mp4_through_bundled_ffmpeg(runs, tmp_path):
     path = plot.animate(runs["hcds"], tmp_path / "a.mp4")
     head = path.read_bytes()[:12]
     assert head[4:8] == b"ftyp"  # an ISO media (MP4) container
+
+
+def test_legends_explain_the_marks_and_name_the_sensors(runs):
+    art = plot.plot_trajectories(runs["hsds"])
+    texts = [t.get_text() for t in art.ax.get_legend().get_texts()]
+    assert texts[:4] == [f"{i}: {s.describe()}" for i, s in enumerate(TEAM)]
+    assert texts[4:] == ["start", "search"]
+    art = plot.plot_uncertainty(runs["hsds"], against="searches")
+    assert any(t.get_text().startswith("target") for t in art.ax.get_legend().get_texts())
+    ticks = art.ax.xaxis.get_major_locator()()
+    assert np.allclose(ticks, np.round(ticks))
+
+
+def test_a_large_team_gets_no_legend_entry_per_agent():
+    grid = gv.Grid.square(10.0, 30)
+    rng = np.random.default_rng(1)
+    n = 400
+    team = [gv.GaussianSensor(0.8, 0.5)] * n
+    res = gv.simulate(grid, rng.uniform(0, 10, (n, 2)), team, grid.uniform(), max_time=2)
+    legend = plot.plot_trajectories(res).ax.get_legend()
+    assert [t.get_text() for t in legend.get_texts()] == ["start", "search"]
+    assert legend.get_title().get_text() == "400 agents"
+
+
+def test_density_colour_scale_follows_the_density(runs):
+    res = runs["hcds"]
+    auto = plot.plot_phi(res)["image"]
+    assert auto.norm.vmax == pytest.approx(float(res.phi_snapshots[-1].max()))
+    assert plot.plot_phi(res, scale="initial")["image"].norm.vmax == pytest.approx(1.0)
+    log = plot.plot_phi(res, scale="log")["image"]
+    assert 0 < log.norm.vmin < log.norm.vmax
+    with pytest.raises(ValueError, match="scale must be"):
+        plot.plot_phi(res, scale="sqrt")
+
+
+def test_unreached_cells_are_explained_in_the_partition_legend():
+    grid = gv.Grid.square(10.0, 40)
+    team = [gv.GaussianSensor(0.8, 0.2, radius=1.5), gv.GaussianSensor(0.8, 0.2, radius=1.5)]
+    art = plot.plot_partition(grid, [[2.0, 2.0], [8.0, 8.0]], team)
+    texts = [t.get_text() for t in art.ax.get_legend().get_texts()]
+    assert texts == ["standard Voronoi", "no sensor reaches"]

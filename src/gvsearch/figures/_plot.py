@@ -26,12 +26,15 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.collections import LineCollection
-from matplotlib.colors import ListedColormap
+from matplotlib.colors import ListedColormap, LogNorm, Normalize
+from matplotlib.lines import Line2D
+from matplotlib.patches import Patch
+from matplotlib.ticker import MaxNLocator
 from numpy.typing import ArrayLike, NDArray
 
 from ..core._partition import partition
-from ..core._sensors import Sensor
-from ..core._team import OUTSIDE
+from ..core._sensors import QuadraticSensor, Sensor
+from ..core._team import OUTSIDE, UNREACHED
 from ..space._grid import Grid
 
 if TYPE_CHECKING:  # results import figures (lazily), never the other way
@@ -47,6 +50,10 @@ __all__ = [
     "plot_trajectories",
     "plot_uncertainty",
 ]
+
+#: Beyond this many agents, figures name no agent in their legends (a legend of
+#: thousands of entries takes minutes to lay out and hides the plot).
+MAX_LEGEND_AGENTS = 12
 
 # Okabe & Ito's colour-blind-safe palette (black left out: it marks nodes and lines).
 OKABE_ITO = ("#0072B2", "#E69F00", "#009E73", "#D55E00", "#56B4E9", "#CC79A7", "#F0E442")
@@ -259,24 +266,35 @@ def plot_partition(
     out["boundaries"] = ax.add_collection(
         LineCollection(list(boundary_segments(grid, labels)), colors="black", linewidths=0.8)
     )
+    handles = []
     if standard and len(sensors) > 1:
-        from scipy.spatial import cKDTree
-
-        plain = cKDTree(pos).query(grid.points())[1].reshape(grid.shape)
+        # f = -r^2 for every node: the standard (nearest-node) Voronoi partition.
+        plain = partition(grid, pos, [QuadraticSensor()] * len(pos)).labels
         out["standard"] = ax.add_collection(
             LineCollection(
-                list(boundary_segments(grid, plain)), colors="0.3", linewidths=0.8, linestyles=":"
+                list(boundary_segments(grid, plain)),
+                colors="0.3",
+                linewidths=0.8,
+                linestyles=":",
+                label="standard Voronoi",
             )
         )
+        handles.append(out["standard"])
+    if np.any(labels == UNREACHED):
+        handles.append(Patch(facecolor="white", edgecolor="0.5", label="no sensor reaches"))
     out["nodes"] = ax.scatter(pos[:, 0], pos[:, 1], marker="*", s=120, c="black", zorder=5)
     out["labels"] = []
     if annotate:
+        middle = 0.5 * (grid.lower[0] + grid.upper[0])
         for i, (p, s) in enumerate(zip(pos, sensors)):
+            # Labels point inward, so none runs off the right edge.
+            right = p[0] <= middle
             out["labels"].append(
                 ax.annotate(
                     f"{i}: {s.describe()}",
                     p[:2],
-                    xytext=(5, 5),
+                    xytext=(5 if right else -5, 5),
+                    ha="left" if right else "right",
                     textcoords="offset points",
                     fontsize=8,
                     zorder=6,
@@ -284,6 +302,8 @@ def plot_partition(
                 )
             )
     _domain(ax, grid, mask=labels != OUTSIDE if np.any(labels == OUTSIDE) else None)
+    if handles:
+        ax.legend(handles=handles, fontsize=7, loc="lower right", framealpha=0.85)
     ax.set_title("Generalized Voronoi partition")
     return PlotResult(ax, out)
 
@@ -302,35 +322,34 @@ def plot_trajectories(result: SearchResult, *, ax: Axes | None = None) -> PlotRe
     pos = result.positions
     colors = agent_colors(result.n_agents)
     out: dict[str, Any] = {"paths": [], "starts": [], "searches": []}
+    named = result.n_agents <= MAX_LEGEND_AGENTS
+    s = result.searched
     for i in range(result.n_agents):
         c = colors[i]
-        out["paths"].append(
-            ax.plot(pos[:, i, 0], pos[:, i, 1], color=c, lw=1.6, label=f"agent {i}")[0]
-        )
+        label = f"{i}: {result.sensors[i].describe()}" if named else None
+        out["paths"].append(ax.plot(pos[:, i, 0], pos[:, i, 1], color=c, lw=1.6, label=label)[0])
         out["starts"].append(
             ax.plot(pos[0, i, 0], pos[0, i, 1], "+", color="black", ms=10, mew=2)[0]
         )
-        s = result.searched
         out["searches"].append(
             ax.plot(pos[s, i, 0], pos[s, i, 1], "o", mfc="none", mec=c, ms=5, mew=1.2)[0]
-        )
-        # Starts are often bunched together: fan the labels out around them.
-        angle = 2 * np.pi * (i + 0.5) / result.n_agents
-        ax.annotate(
-            result.sensors[i].describe(),
-            (float(pos[0, i, 0]), float(pos[0, i, 1])),
-            fontsize=7,
-            color=c,
-            xytext=(28 * np.cos(angle), 28 * np.sin(angle)),
-            textcoords="offset points",
-            ha="left" if np.cos(angle) >= 0 else "right",
-            va="center",
-            arrowprops={"arrowstyle": "-", "color": c, "lw": 0.6},
         )
     _domain(ax, result.grid, mask=result.mask, geo=getattr(result, "geo", None))
     flat = " (x-y projection)" if result.grid.ndim == 3 else ""
     ax.set_title(f"{result.strategy.upper()} trajectories{flat} ({result.n_searches} searches)")
-    ax.legend(fontsize=8, loc="upper right")
+    marks = [
+        Line2D([], [], ls="", marker="+", color="black", ms=8, mew=2, label="start"),
+        Line2D([], [], ls="", marker="o", mfc="none", mec="0.3", ms=5, label="search"),
+    ]
+    paths, _ = ax.get_legend_handles_labels()
+    ax.legend(
+        handles=[*paths, *marks],
+        fontsize=7,
+        loc="upper left",
+        bbox_to_anchor=(1.02, 1.0),
+        borderaxespad=0.0,
+        title=None if named else f"{result.n_agents} agents",
+    )
     return PlotResult(ax, out)
 
 
@@ -361,6 +380,7 @@ def plot_uncertainty(
         [results] if hasattr(results, "mean_uncertainty") else list(results),
     )
     lines = []
+    target_drawn = False
     for res in runs:
         color, style = STRATEGY_STYLE.get(res.strategy, ("black", "-"))
         if against == "time":
@@ -373,9 +393,12 @@ def plot_uncertainty(
             marks = np.ones(x.size, dtype=bool)
         lines.append(ax.plot(x, y, style, color=color, lw=1.8, label=res.strategy.upper())[0])
         lines.append(ax.plot(x[marks], y[marks], "o", color=color, ms=3.5, mfc="none")[0])
-        if res.target is not None:
-            ax.axhline(res.target, color="0.5", lw=0.8, ls=":")
+        if res.target is not None and not target_drawn:
+            ax.axhline(res.target, color="0.5", lw=0.8, ls=":", label=f"target {res.target:g}")
+            target_drawn = True
     ax.set_xlabel("time" if against == "time" else "number of searches")
+    if against == "searches":
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.set_ylabel("mean uncertainty")
     ax.set_ylim(bottom=0)
     ax.set_title("Mean uncertainty vs " + ("time" if against == "time" else "searches"))
@@ -384,7 +407,13 @@ def plot_uncertainty(
     return PlotResult(ax, {"lines": lines})
 
 
-def plot_phi(result: SearchResult, *, snapshot: int = -1, ax: Axes | None = None) -> PlotResult:
+def plot_phi(
+    result: SearchResult,
+    *,
+    snapshot: int = -1,
+    scale: str = "auto",
+    ax: Axes | None = None,
+) -> PlotResult:
     """The uncertainty density at a saved instant, with the partition and the agents.
 
     Parameters
@@ -392,6 +421,9 @@ def plot_phi(result: SearchResult, *, snapshot: int = -1, ax: Axes | None = None
     result : SearchResult (2-D)
     snapshot : int, default -1
         Index into ``result.snapshot_time``; -1 is the last saved density.
+    scale : {"auto", "initial", "log"}, default "auto"
+        Colour scale: from 0 to this density's own maximum (so a nearly searched area
+        still shows its structure), from 0 to the initial maximum, or logarithmic.
 
     Returns
     -------
@@ -410,14 +442,26 @@ def plot_phi(result: SearchResult, *, snapshot: int = -1, ax: Axes | None = None
     pos = result.positions[i]
     labels = _labels(result, pos)
     extent = (grid.lower[0], grid.upper[0], grid.lower[1], grid.upper[1])
+    if scale not in ("auto", "initial", "log"):
+        raise ValueError(f"scale must be 'auto', 'initial' or 'log', got {scale!r}")
+    shown = phi if result.mask is None else phi[result.mask]
+    top = float(shown.max()) if scale == "auto" else float(result.phi_snapshots[0].max())
+    top = max(top, 1e-12)
+    norm: Normalize
+    if scale == "log":
+        positive = shown[shown > 0]
+        low = float(positive.min()) if positive.size else top * 1e-6
+        norm = LogNorm(vmin=max(low, top * 1e-12), vmax=top)
+    else:
+        norm = Normalize(vmin=0.0, vmax=top)
     out: dict[str, Any] = {}
     out["image"] = ax.imshow(
         phi.T if result.mask is None else np.ma.masked_where(~result.mask.T, phi.T),
         origin="lower",
         extent=extent,
         cmap="viridis",
-        vmin=0,
-        vmax=max(1e-12, float(result.phi_snapshots[0].max())),
+        norm=norm,
+        interpolation="nearest",
     )
     out["colorbar"] = ax.figure.colorbar(out["image"], ax=ax, label="uncertainty φ", shrink=0.85)
     out["boundaries"] = ax.add_collection(

@@ -37,7 +37,7 @@ def _write_csv(path: Path, columns: dict[str, np.ndarray]) -> None:
 def write_figures(result: SearchResult, folder: str | os.PathLike[str]) -> list[Path]:
     """Write the standard figures of a run into ``folder``; returns their paths.
 
-    Partition and density figures are skipped for 3-D runs (see :mod:`gvsearch.plot`).
+    Partition and density figures are skipped for 3-D runs (see :mod:`gvsearch.figures`).
     """
     # Plain Figures drawn by Agg: no pyplot backend to resolve and no figure registry;
     # fixed margins instead of tight_layout, which measured a third of the drawing time.
@@ -58,7 +58,8 @@ def write_figures(result: SearchResult, folder: str | os.PathLike[str]) -> list[
         written.append(folder / name)
 
     square = {"left": 0.12, "right": 0.97, "bottom": 0.1, "top": 0.93}
-    fig, ax = subplots(1, (5.5, 5), **square)
+    # The legend sits right of the axes: room for "i: k=..., α=..., R=..." entries.
+    fig, ax = subplots(1, (8.2, 5), left=0.08, right=0.64, bottom=0.1, top=0.93)
     plot.plot_trajectories(result, ax=ax)
     save(fig, "trajectories.png")
     fig, axes = subplots(2, (10, 4), left=0.07, right=0.98, bottom=0.13, top=0.9, wspace=0.25)
