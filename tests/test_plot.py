@@ -160,3 +160,13 @@ def test_unreached_cells_are_explained_in_the_partition_legend():
     art = plot.plot_partition(grid, [[2.0, 2.0], [8.0, 8.0]], team)
     texts = [t.get_text() for t in art.ax.get_legend().get_texts()]
     assert texts == ["standard Voronoi", "no sensor reaches"]
+
+
+def test_animation_shows_each_instant_for_a_third_of_a_second(runs, tmp_path):
+    from PIL import Image
+
+    path = plot.animate(runs["hcds"], tmp_path / "a.gif", every=4)
+    with Image.open(path) as im:
+        assert im.info["duration"] >= 300
+    with pytest.raises(ValueError, match="fps must be an integer from 1 to 60"):
+        plot.animate(runs["hcds"], tmp_path / "b.gif", fps=0)

@@ -246,7 +246,10 @@ def plot(
 def animate(
     result_dir: Annotated[Path, typer.Argument(help="A folder written by `gvsearch run`.")],
     fmt: Annotated[str, typer.Option("--format", "-f", help="gif or mp4.")] = "gif",
-    fps: Annotated[int, typer.Option(help="Frames per second.", min=1)] = 8,
+    fps: Annotated[
+        int,
+        typer.Option(help="Frames per second (3: a third of a second per instant).", min=1),
+    ] = 3,
     every: Annotated[int, typer.Option(help="Draw every N-th time instant.", min=1)] = 1,
     out: Annotated[
         Path | None, typer.Option("--out", "-o", help="Output file [RESULT_DIR/animation.FMT].")

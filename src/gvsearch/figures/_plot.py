@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING, Any, cast
 import matplotlib
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib import patheffects
 from matplotlib.axes import Axes
 from matplotlib.collections import LineCollection
 from matplotlib.colors import ListedColormap, LogNorm, Normalize
@@ -468,7 +469,17 @@ def plot_phi(
         LineCollection(list(boundary_segments(grid, labels)), colors="white", linewidths=0.7)
     )
     colors = agent_colors(result.n_agents)
-    out["agents"] = ax.scatter(pos[:, 0], pos[:, 1], c=colors, edgecolors="black", s=60, zorder=5)
+    # White-edged markers with a dark rim: visible on the darkest and the lightest density.
+    out["agents"] = ax.scatter(
+        pos[:, 0],
+        pos[:, 1],
+        c=colors,
+        edgecolors="white",
+        linewidths=1.4,
+        s=70,
+        zorder=5,
+        path_effects=[patheffects.withStroke(linewidth=2.6, foreground="black")],
+    )
     _domain(ax, grid, mask=result.mask, geo=getattr(result, "geo", None))
     ax.set_title(f"Uncertainty at t = {t:g}")
     return PlotResult(ax, out)
@@ -502,7 +513,7 @@ def animate(
     result: SearchResult,
     path: str | os.PathLike[str],
     *,
-    fps: int = 8,
+    fps: int = 3,
     every: int = 1,
     dpi: int = 80,
     progress: Callable[[int, int], None] | None = None,
@@ -513,7 +524,8 @@ def animate(
     ----------
     result : SearchResult (2-D, with densities saved at searches)
     path : path ending in ``.gif`` (Pillow) or ``.mp4`` (imageio-ffmpeg's ffmpeg)
-    fps : int, default 8
+    fps : int, default 3
+        Frames per second; the default shows each instant for a third of a second.
     every : int, default 1
         Draw every ``every``-th time instant (the last is always drawn).
     dpi : int, default 80
@@ -526,7 +538,7 @@ def animate(
         ``path``, written atomically.
     """
     import matplotlib.pyplot as plt
-    from matplotlib import animation, patheffects
+    from matplotlib import animation
 
     from .._io import atomic_write
 
@@ -543,7 +555,10 @@ def animate(
         frames.append(result.time.size - 1)
     phi_at(result, -1)  # refuse runs without densities before drawing anything
 
-    fig, ax = plt.subplots(figsize=(5.5, 5))
+    if int(fps) != fps or not 1 <= fps <= 60:
+        raise ValueError(f"fps must be an integer from 1 to 60, got {fps!r}")
+    fig, ax = plt.subplots(figsize=(5.5, 4.8))
+    fig.subplots_adjust(left=0.09, right=0.97, bottom=0.08, top=0.92)
     # The initial density figure, whose artists each frame then updates.
     art = plot_phi(result, snapshot=0, ax=ax)
     image, bounds, dots = art["image"], art["boundaries"], art["agents"]
