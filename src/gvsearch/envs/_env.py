@@ -31,6 +31,8 @@ __all__ = ["SearchEnv"]
 Reward = Literal["team", "share"]
 #: Sensor parameters in observations: k, alpha, radius (the domain's diameter when unlimited).
 N_SENSOR_PARAMS = 3
+#: alpha may reach 1e100; observations are float32 and say "at least this" beyond it.
+ALPHA_MAX = float(np.finfo(np.float32).max)
 
 
 def _sensor_params(sensors: tuple[Sensor, ...], diameter: float) -> NDArray[np.float64]:
@@ -42,7 +44,8 @@ def _sensor_params(sensors: tuple[Sensor, ...], diameter: float) -> NDArray[np.f
                 f"got {type(s).__name__}"
             )
         # No cell is farther than the diameter: an unlimited sensor has that range.
-        rows.append([s.k, s.alpha, diameter if s.radius is None else min(s.radius, diameter)])
+        radius = diameter if s.radius is None else min(s.radius, diameter)
+        rows.append([s.k, min(s.alpha, ALPHA_MAX), radius])
     return np.array(rows, dtype=np.float64)
 
 
@@ -107,6 +110,7 @@ class SearchEnv(ParallelEnv):
     metadata: ClassVar[dict[str, Any]] = {
         "name": "gvsearch_v0",
         "render_modes": ["rgb_array"],
+        "render_fps": 4,
         "is_parallelizable": True,
     }
 
@@ -201,7 +205,7 @@ class SearchEnv(ParallelEnv):
         diameter = grid.diameter
         extent = (grid.upper - grid.lower).astype(np.float32)
         sensor_low = np.zeros(N_SENSOR_PARAMS, dtype=np.float32)
-        sensor_high = np.array([1.0, np.inf, diameter], dtype=np.float32)
+        sensor_high = np.array([1.0, ALPHA_MAX, diameter], dtype=np.float32)
         m = self.max_neighbors
         row_low = np.r_[-extent, sensor_low].astype(np.float32)
         row_high = np.r_[extent, sensor_high].astype(np.float32)

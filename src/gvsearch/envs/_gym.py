@@ -52,7 +52,7 @@ class JointEnv(gymnasium.Env):
         )
         self.action_space = _stack([env.action_space(a) for a in agents])
         self.render_mode = env.render_mode
-        self.metadata = {"render_modes": env.metadata["render_modes"]}
+        self.metadata = dict(env.metadata)
 
     def _joint(self, obs: dict[str, dict[str, NDArray[Any]]]) -> dict[str, NDArray[Any]]:
         agents = self.env.possible_agents
