@@ -7,7 +7,7 @@ single-agent wrapper. Needs the ``envs`` extra: ``pip install "gvsearch[envs]"``
 
 try:
     import gymnasium  # noqa: F401
-    import pettingzoo  # noqa: F401
+    import pettingzoo  # type: ignore[import-untyped]  # noqa: F401
 except ImportError as exc:  # pragma: no cover - depends on the installation
     raise ImportError(
         f"gvsearch.envs needs pettingzoo and gymnasium ({exc.name} is missing): "

@@ -19,7 +19,7 @@ from typing import Any, ClassVar, Literal
 import gymnasium
 import numpy as np
 from numpy.typing import NDArray
-from pettingzoo import ParallelEnv
+from pettingzoo import ParallelEnv  # type: ignore[import-untyped]
 
 from ..core._sensors import GaussianSensor, Sensor
 from ..scenarios import Scenario, load_scenario
@@ -387,8 +387,8 @@ class SearchEnv(ParallelEnv):
             owned = labels >= 0
             removed = (before - sim.phi).ravel()[owned]
             share = np.bincount(labels[owned], weights=removed, minlength=len(self.agents))
-            share = share / self._sum0 if self._sum0 > 0 else share * 0.0
-            rewards = {a: float(s) for a, s in zip(self.agents, share)}
+            scale = 1.0 / self._sum0 if self._sum0 > 0 else 0.0
+            rewards = {a: float(s) * scale for a, s in zip(self.agents, share)}
         done = total * self._mean_scale <= self._target_mean
         cut = not done and sim.steps >= self.max_steps
         obs, infos = self._observe(), self._infos()

@@ -92,7 +92,7 @@ class CropSampler:
         n = positions.shape[0]
         centers = np.zeros((n, 3))
         centers[:, : self._d] = positions
-        out = np.empty((n, self._offsets.shape[0]))
+        out = np.empty((n, self._offsets.shape[0]), dtype=np.float32)
         _sample(
             phi.reshape(self._shape3),
             self._lower,
@@ -102,7 +102,32 @@ class CropSampler:
             self._offsets,
             out,
         )
-        return out.astype(np.float32).reshape((n, *self.shape))
+        return out.reshape((n, *self.shape))
+
+
+@numba.njit(cache=True)
+def _neighbors(positions, params, comm_range, table, present):  # pragma: no cover - compiled
+    n, d = positions.shape
+    m = table.shape[1]
+    dist = np.empty(n)
+    for i in range(n):
+        for j in range(n):
+            r2 = 0.0
+            for k in range(d):
+                diff = positions[j, k] - positions[i, k]
+                r2 += diff * diff
+            r = np.sqrt(r2)
+            dist[j] = np.inf if j == i or r > comm_range else r
+        order = np.argsort(dist, kind="mergesort")  # stable: ties to the lower index
+        for slot in range(min(m, n)):
+            j = order[slot]
+            if not np.isfinite(dist[j]):
+                break
+            present[i, slot] = 1
+            for k in range(d):
+                table[i, slot, k] = positions[j, k] - positions[i, k]
+            for k in range(params.shape[1]):
+                table[i, slot, d + k] = params[j, k]
 
 
 def neighbor_table(
@@ -130,20 +155,7 @@ def neighbor_table(
         1 where the row is a neighbour, 0 where it pads.
     """
     n, d = positions.shape
-    rel = positions[None, :, :] - positions[:, None, :]  # rel[i, j] = p_j - p_i
-    dist = np.sqrt(np.einsum("ijk,ijk->ij", rel, rel))
-    np.fill_diagonal(dist, np.inf)
-    dist[dist > comm_range] = np.inf
-    m = min(max_neighbors, n - 1)
     table = np.zeros((n, max_neighbors, d + params.shape[1]), dtype=np.float32)
     present = np.zeros((n, max_neighbors), dtype=np.int8)
-    if m <= 0:
-        return table, present
-    order = np.argsort(dist, axis=1, kind="stable")[:, :m]
-    rows = np.arange(n)[:, None]
-    ok = np.isfinite(dist[rows, order])
-    table[:, :m, :d] = rel[rows, order]
-    table[:, :m, d:] = params[order]
-    table[:, :m][~ok] = 0.0
-    present[:, :m] = ok
+    _neighbors(positions, params, float(comm_range), table, present)
     return table, present

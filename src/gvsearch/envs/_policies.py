@@ -148,9 +148,8 @@ class HSDS(Policy):
         if self._since == 0:
             target = sim.current.centroids  # the frozen density is the current one
         else:
-            _, target = centroids(
-                sim.domain, pos, sim.team.sensors, self._frozen, backend=sim.options.backend
-            )
+            backend: Any = sim.options.backend  # validated by SimulationOptions
+            _, target = centroids(sim.domain, pos, sim.team.sensors, self._frozen, backend=backend)
         converged = bool(np.all(np.linalg.norm(pos - target, axis=1) <= tol))
         if self._since > 0 and (converged or (cap is not None and self._since >= cap)):
             self._frozen = sim.phi.copy()
