@@ -136,12 +136,12 @@ class Grid:
         """Number of spatial dimensions, 2 or 3."""
         return len(self.shape)
 
-    @property
+    @cached_property
     def n_cells(self) -> int:
         """Total number of cells."""
         return int(np.prod(self.shape))
 
-    @property
+    @cached_property
     def cell_volume(self) -> float:
         """Area (2D) or volume (3D) of one cell."""
         return float(np.prod(self.spacing))
