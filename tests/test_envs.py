@@ -365,3 +365,20 @@ def test_state_and_render():
     env3.reset(seed=0)
     assert env3.render().shape[2] == 3
     assert SearchEnv(small_scenario()).render() is None
+
+
+def test_docs_example_runs(tmp_path, monkeypatch):
+    import re
+
+    text = (ROOT / "docs" / "envs.md").read_text()
+    example = text.split("## Example")[1]
+    code = re.findall(r"```python\n(.*?)```", example, flags=re.S)[0]
+    assert len(code.strip().splitlines()) <= 22
+    monkeypatch.chdir(tmp_path)
+    namespace: dict = {}
+    exec(compile(code, "docs/envs.md", "exec"), namespace)
+    assert (tmp_path / "pos_curves.png").stat().st_size > 0
+    curves = {line.get_label(): line.get_ydata() for line in namespace["ax"].get_lines()[:3]}
+    hcds = next(v for k, v in curves.items() if k.startswith("HCDS"))
+    rand = next(v for k, v in curves.items() if k.startswith("random"))
+    assert hcds[-1] >= namespace["env"].pos_target - 1e-12 and len(hcds) < len(rand)

@@ -28,10 +28,13 @@ def _bracket(x, lower, spacing, n):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True)
-def _sample(phi, lower, spacing, upper, centers, offsets, out):  # pragma: no cover - compiled
+def _sample(phi, box, centers, offsets, out):  # pragma: no cover - compiled
     # phi is (nx, ny, nz); a 2-D grid comes as nz = 1 with a z axis that every sample
-    # hits at the centre of its one cell, so the same loop serves both.
+    # hits at the centre of its one cell, so the same loop serves both. box holds the
+    # grid's lower corner, spacing and upper corner as rows (few arguments: numba's
+    # dispatch costs more per argument than the loop over a small crop).
     nx, ny, nz = phi.shape
+    lower, spacing, upper = box[0], box[1], box[2]
     for a in range(centers.shape[0]):
         for k in range(offsets.shape[0]):
             x = centers[a, 0] + offsets[k, 0]
@@ -81,28 +84,28 @@ class CropSampler:
         offsets[:, :d] = np.stack([m.ravel() for m in mesh], axis=1)
         self._offsets = offsets
         pad = 3 - d
-        self._lower = np.r_[grid.lower, [-0.5] * pad]
-        self._upper = np.r_[grid.upper, [0.5] * pad]
-        self._spacing = np.r_[grid.spacing, [1.0] * pad]
+        self._box = np.stack(
+            [
+                np.r_[grid.lower, [-0.5] * pad],
+                np.r_[grid.spacing, [1.0] * pad],
+                np.r_[grid.upper, [0.5] * pad],
+            ]
+        )
         self._shape3 = (*grid.shape, *([1] * pad))
         self._d = d
+        self._centers = np.zeros((0, 3))
 
     def __call__(self, phi: NDArray[np.float64], positions: NDArray[np.float64]) -> NDArray:
         """Crops of shape ``(n_agents, *self.shape)``, float32, zero outside the box."""
         n = positions.shape[0]
-        centers = np.zeros((n, 3))
-        centers[:, : self._d] = positions
-        out = np.empty((n, self._offsets.shape[0]), dtype=np.float32)
+        if self._centers.shape[0] != n:
+            self._centers = np.zeros((n, 3))
+        self._centers[:, : self._d] = positions
+        out = np.empty((n, *self.shape), dtype=np.float32)
         _sample(
-            phi.reshape(self._shape3),
-            self._lower,
-            self._spacing,
-            self._upper,
-            centers,
-            self._offsets,
-            out,
+            phi.reshape(self._shape3), self._box, self._centers, self._offsets, out.reshape(n, -1)
         )
-        return out.reshape((n, *self.shape))
+        return out
 
 
 @numba.njit(cache=True)
