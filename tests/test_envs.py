@@ -69,7 +69,7 @@ def test_parallel_seed(name):
     parallel_seed_test(lambda: make(name, max_steps=5), num_cycles=5)
 
 
-@pytest.mark.parametrize("name", ["paper_case1", "search_3d"])
+@pytest.mark.parametrize("name", CASES)
 def test_gymnasium_check_env(name):
     env = JointEnv(make(name, max_steps=5, render_mode="rgb_array"))
     check_env(env, skip_render_check=name != "paper_case1")
@@ -146,6 +146,7 @@ def test_registered_strategy_becomes_a_policy(monkeypatch):
     monkeypatch.setitem(STRATEGIES, "stay", Stay)
     env = SearchEnv(small_scenario(), max_steps=4)
     start = env.reset(seed=0)[0]["agent_1"]["position"]
+    assert policies.Stay is policies.Stay  # one class per strategy, made once
     ev = policies.evaluate(env, policies.Stay(), episodes=1)
     assert np.array_equal(env.simulation.positions[1].astype(np.float32), start)
     # Searching from the same spot: every search removes the same fraction of what is left.

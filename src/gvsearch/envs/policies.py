@@ -16,20 +16,18 @@ from ._policies import HCDS, HSDS, Evaluation, Policy, Random, StrategyPolicy, e
 __all__ = ["HCDS", "HSDS", "Evaluation", "Policy", "Random", "StrategyPolicy", "evaluate"]
 
 
+_MADE: dict[tuple[str, type], type[StrategyPolicy]] = {}
+
+
 def __getattr__(name: str) -> Any:
     # A registered strategy class name (say Lawnmower) gives its policy class.
     for key, cls in STRATEGIES.items():
         if cls.__name__ == name:
-            return type(
-                name,
-                (StrategyPolicy,),
-                {
-                    "__init__": _init_for(key),
-                    "__doc__": (
-                        f"The {key!r} strategy of gvsearch.strategies.STRATEGIES as a policy."
-                    ),
-                },
-            )
+            if (key, cls) not in _MADE:
+                doc = f"The {key!r} strategy of gvsearch.strategies.STRATEGIES as a policy."
+                body = {"__init__": _init_for(key), "__doc__": doc}
+                _MADE[key, cls] = type(name, (StrategyPolicy,), body)
+            return _MADE[key, cls]
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
