@@ -83,7 +83,8 @@ def test_discrete_and_range_limited_comm_api():
 def test_bundled_scenarios_are_the_examples():
     data = ROOT / "src" / "gvsearch" / "envs" / "data"
     for name, file in ENVIRONMENTS.items():
-        assert (data / file).read_bytes() == (ROOT / "examples" / file).read_bytes(), name
+        same = (data / file).read_bytes() == (ROOT / "examples" / file).read_bytes()
+        assert same, f"{name}: copy examples/{file} to src/gvsearch/envs/data/ again"
     assert sorted(p.name for p in data.glob("*.toml")) == sorted(ENVIRONMENTS.values())
 
 
