@@ -8,14 +8,13 @@ renamed into place only once everything succeeded.
 from __future__ import annotations
 
 import csv
-import json
 import os
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from .._io import atomic_directory, atomic_write
+from .._io import atomic_directory, atomic_write, finite_json
 from ..results._result import SearchResult
 from ..scenarios._scenario import Scenario
 
@@ -86,11 +85,11 @@ def write_run(
     FileExistsError
         If ``out`` holds files and ``overwrite`` is False.
     """
-    with atomic_directory(out, overwrite=overwrite) as tmp:
+    with atomic_directory(out, overwrite=overwrite, kind="run") as tmp:
         summary: dict[str, Any] = result.summary()
         if scenario is not None and scenario.name:
             summary = {"scenario": scenario.name, **summary}
-        (tmp / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        (tmp / "summary.json").write_text(finite_json(summary, indent=2) + "\n")
         _write_csv(tmp / "trajectories.csv", result.trajectory_table())
         _write_csv(tmp / "uncertainty.csv", result.uncertainty_table())
         result.save(tmp / "result.nc")

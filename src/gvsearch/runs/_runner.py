@@ -5,16 +5,16 @@ The command line's ``gvsearch run`` is a thin layer over :func:`run`.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
-import shutil
 import signal
 from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from .._io import atomic_text
+from .._io import atomic_text, output_lock, prepare_output
 from ..results._result import SearchResult
 from ..scenarios._scenario import Scenario, load_scenario
 from ..strategies._simulation import Progress, Simulation
@@ -130,66 +130,136 @@ def run(
     RunInterrupted
         On SIGINT while writing to ``out``.
     """
-    ckpt = None if out is None else checkpoint_dir(out)
-    if resume:
-        if out is None or ckpt is None:
+    if out is None:
+        if resume:
             raise ValueError("resume=True needs out, the folder of the interrupted run")
-        if not (ckpt / "state.npz").is_file():
-            raise FileNotFoundError(f"no checkpoint to resume in {ckpt}")
-        saved = (
-            json.loads((ckpt / "run.json").read_text()) if (ckpt / "run.json").is_file() else {}
-        )
-        checkpoint_every = checkpoint_every or saved.get("checkpoint_every")
-        figures = saved.get("figures") if figures is None else figures
-        overrides = {**saved.get("overrides", {}), **overrides}
-        sc = _load(ckpt / "scenario.toml" if scenario is None else scenario)
-    else:
         if scenario is None:
             raise ValueError("give a scenario, or resume=True with out")
-        sc = _load(scenario)
+        _check_every(checkpoint_every)
+        sim = _load(scenario).simulation(**overrides)
+        if on_start is not None:
+            on_start(sim)
+        return sim.run(progress=progress)
+    # Refuse a path that cannot be ours before taking its lock or doing any work.
+    target = prepare_output(out, overwrite=overwrite, kind="run", reuse=resume)
+    with output_lock(target):
+        return _run_into(
+            scenario,
+            target,
+            overwrite=overwrite,
+            figures=figures,
+            checkpoint_every=checkpoint_every,
+            resume=resume,
+            progress=progress,
+            on_start=on_start,
+            overrides=overrides,
+        )
+
+
+def _check_every(checkpoint_every: int | None) -> None:
     if checkpoint_every is not None and (
         isinstance(checkpoint_every, bool)
         or int(checkpoint_every) != checkpoint_every
         or checkpoint_every < 1
     ):
         raise ValueError(f"checkpoint_every must be a positive integer, got {checkpoint_every!r}")
-    if out is not None and not overwrite:
-        p = Path(out)
-        if p.exists() and (not p.is_dir() or any(p.iterdir())):
-            raise FileExistsError(f"{out} exists and is not empty; pass overwrite to replace it")
+
+
+def _run_into(
+    scenario: Scenario | str | os.PathLike[str] | None,
+    out: Path,
+    *,
+    overwrite: bool,
+    figures: bool | None,
+    checkpoint_every: int | None,
+    resume: bool,
+    progress: Callable[[Progress], None] | None,
+    on_start: Callable[[Simulation], None] | None,
+    overrides: dict[str, Any],
+) -> SearchResult:
+    """:func:`run` with an output folder, its writer's lock held."""
+    ckpt = checkpoint_dir(out)
+    if resume:
+        if not (ckpt / "state.npz").is_file():
+            raise FileNotFoundError(f"no checkpoint to resume in {ckpt}")
+        saved = _read_plan(ckpt)
+        checkpoint_every = checkpoint_every or saved.get("checkpoint_every")
+        figures = saved.get("figures") if figures is None else figures
+        overwrite = overwrite or bool(saved.get("overwrite"))
+        overrides = {**saved.get("overrides", {}), **overrides}
+        sc = _load(ckpt / "scenario.toml" if scenario is None else scenario)
+    else:
+        if scenario is None:
+            raise ValueError("give a scenario, or resume=True with out")
+        sc = _load(scenario)
+    _check_every(checkpoint_every)
+    prepare_output(out, overwrite=overwrite, kind="run")
+    if not resume and ckpt.exists():
+        if not overwrite:
+            raise FileExistsError(
+                f"{ckpt} holds the checkpoint of an interrupted run into {out}; continue it "
+                f"with resume (gvsearch run --resume {out}) or pass overwrite to discard it"
+            )
+        _remove_checkpoint(ckpt)
     want_figures = sc.output.figures if figures is None else figures
     sim = sc.simulation(**overrides)
-    if resume and ckpt is not None:
+    if resume:
         sim.restore(ckpt / "state.npz")
     if on_start is not None:
         on_start(sim)
 
     def save_checkpoint() -> None:
-        assert ckpt is not None
         ckpt.mkdir(parents=True, exist_ok=True)
         if not (ckpt / "scenario.toml").exists():
             atomic_text(ckpt / "scenario.toml", sc.to_toml())
-            plan = {"checkpoint_every": checkpoint_every, "figures": want_figures}
-            atomic_text(ckpt / "run.json", json.dumps({**plan, "overrides": overrides}))
+            plan = {
+                "checkpoint_every": checkpoint_every,
+                "figures": want_figures,
+                "overwrite": overwrite,
+                "overrides": overrides,
+            }
+            atomic_text(ckpt / "run.json", json.dumps(plan))
         sim.save_checkpoint(ckpt / "state.npz")
 
-    with _StopFlag(out is not None) as stop:
+    with _StopFlag(True) as stop:
         while not sim.done:
             sim.step()
             if progress is not None:
                 progress(sim.progress())
-            if ckpt is None or sim.done:
+            if sim.done:
                 continue
             if checkpoint_every and sim.steps % checkpoint_every == 0:
                 save_checkpoint()
             if stop.requested:
                 save_checkpoint()
-                raise RunInterrupted(sim.time, ckpt, Path(out))  # type: ignore[arg-type]
+                raise RunInterrupted(sim.time, ckpt, out)
     result = sim.result()
-    if out is not None:
-        from ._outputs import write_run
+    from ._outputs import write_run
 
-        write_run(result, sc, out, figures=want_figures, overwrite=overwrite)
-        if ckpt is not None:
-            shutil.rmtree(ckpt, ignore_errors=True)
+    write_run(result, sc, out, figures=want_figures, overwrite=overwrite)
+    _remove_checkpoint(ckpt)
     return result
+
+
+_CHECKPOINT_FILES = ("state.npz", "scenario.toml", "run.json")
+
+
+def _read_plan(ckpt: Path) -> dict[str, Any]:
+    path = ckpt / "run.json"
+    if not path.is_file():
+        return {}
+    try:
+        plan = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"cannot read {path}: {exc}") from None
+    if not isinstance(plan, dict) or not isinstance(plan.get("overrides", {}), dict):
+        raise ValueError(f"{path} is not a run plan written by gvsearch")
+    return plan
+
+
+def _remove_checkpoint(ckpt: Path) -> None:
+    # Only the files a checkpoint consists of: the folder may hold the user's too.
+    for name in _CHECKPOINT_FILES:
+        (ckpt / name).unlink(missing_ok=True)
+    with contextlib.suppress(OSError):
+        ckpt.rmdir()

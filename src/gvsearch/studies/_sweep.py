@@ -40,7 +40,13 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, PositiveInt, ValidationError
 
-from .._io import atomic_text, atomic_write
+from .._io import (
+    atomic_text,
+    atomic_write,
+    output_lock,
+    prepare_output,
+    record_outputs,
+)
 from ..scenarios._scenario import (
     ScenarioError,
     format_validation_error,
@@ -50,7 +56,7 @@ from ..scenarios._scenario import (
 )
 from ._stats import METRICS
 
-__all__ = ["METRICS", "SweepError", "SweepRun", "load_sweep", "sweep"]
+__all__ = ["MAX_RUNS", "METRICS", "SweepError", "SweepRun", "SweepWarning", "load_sweep", "sweep"]
 
 RUNS = "runs.parquet"
 
@@ -74,14 +80,20 @@ class _SweepFile(BaseModel):
 
 @dataclass(frozen=True)
 class SweepRun:
-    """One run of a sweep: its parameters, replicate and fully resolved scenario."""
+    """One run of a sweep: its parameters, replicate and fully resolved scenario.
+
+    ``run_id`` is unique within a sweep: it hashes the combination, the replicate and
+    the resolved scenario. ``seed`` and ``density_seed`` are the seeds the run used
+    (None where that part has no randomness).
+    """
 
     run_id: str
     params: dict[str, Any]
     replicate: int
-    seed: int
+    seed: int | None
     scenario: dict[str, Any] = field(repr=False)
     base_dir: str = field(repr=False, default=".")
+    density_seed: int | None = None
 
 
 # ---------------------------------------------------------------------- building runs
@@ -130,18 +142,33 @@ def _replicate_seeds(seed: int, replicates: int) -> list[tuple[int, int]]:
     return [tuple(int(x) for x in c.generate_state(2)) for c in children]  # type: ignore[misc]
 
 
-def _run_id(resolved: dict[str, Any]) -> str:
-    text = json.dumps(resolved, sort_keys=True, separators=(",", ":"))
+def _run_id(params: dict[str, Any], replicate: int, resolved: dict[str, Any]) -> str:
+    # The combination and the replicate make the key unique even where replicates run
+    # identical scenarios (no randomness, or seeds fixed by the grid); the scenario
+    # makes a changed base rerun on resume.
+    key = {"params": params, "replicate": replicate, "scenario": resolved}
+    text = json.dumps(key, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-def load_sweep(path: str | os.PathLike[str]) -> list[SweepRun]:
+#: Default largest sweep :func:`load_sweep` builds; ``max_runs`` raises it.
+MAX_RUNS = 100_000
+
+
+def load_sweep(path: str | os.PathLike[str], *, max_runs: int = MAX_RUNS) -> list[SweepRun]:
     """Read a sweep file and build (and validate) every run it describes.
+
+    Parameters
+    ----------
+    path : path
+    max_runs : int, default MAX_RUNS
+        Refuse a sweep of more runs than this, before building any.
 
     Raises
     ------
     SweepError
-        On a malformed sweep file or any combination that is not a valid scenario.
+        On a malformed sweep file, a sweep larger than ``max_runs``, or any
+        combination that is not a valid scenario.
     """
     p = Path(path)
     raw = read_toml(p, "sweep", SweepError)
@@ -160,14 +187,35 @@ def load_sweep(path: str | os.PathLike[str]) -> list[SweepRun]:
         base_dir = base_path.parent.resolve()
     else:
         base = spec.base
-    return build_runs(base, spec.sweep, base_dir)
+    return build_runs(base, spec.sweep, base_dir, max_runs=max_runs)
 
 
-def build_runs(base: dict[str, Any], table: _SweepTable, base_dir: Path) -> list[SweepRun]:
+def _explicit(params: dict[str, Any], table: str) -> bool:
+    """Whether the grid itself sets ``table.seed`` (then replicates do not)."""
+    return any(
+        name == f"{table}.seed" or (name == table and isinstance(v, dict) and "seed" in v)
+        for name, v in params.items()
+    )
+
+
+def build_runs(
+    base: dict[str, Any], table: _SweepTable, base_dir: Path, *, max_runs: int = MAX_RUNS
+) -> list[SweepRun]:
     """Cross the grid with the replicates; each run's scenario resolved and validated."""
     for path, values in table.grid.items():
         if not values:
             raise SweepError(f"sweep.grid.{path!r}: give at least one value")
+        texts = [json.dumps(v, sort_keys=True) for v in values]
+        twice = next((v for v, t in zip(values, texts) if texts.count(t) > 1), None)
+        if twice is not None:
+            raise SweepError(f"sweep.grid.{path!r}: {twice!r} is listed more than once")
+    total = math.prod(len(v) for v in table.grid.values()) * table.replicates
+    if total > max_runs:
+        raise SweepError(
+            f"the sweep has {total:,} runs ({table.replicates:,} replicates of "
+            f"{total // table.replicates:,} combinations), more than the limit of "
+            f"{max_runs:,}; raise it with --max-runs if you mean it"
+        )
     names = list(table.grid)
     runs = []
     seeds = _replicate_seeds(table.seed, table.replicates)
@@ -177,12 +225,14 @@ def build_runs(base: dict[str, Any], table: _SweepTable, base_dir: Path) -> list
             data = copy.deepcopy(base)
             for name, value in params.items():
                 _set_path(data, name, value)
-            if isinstance(data.get("agents"), dict):
-                data["agents"]["seed"] = agent_seed
-            if isinstance(data.get("density"), dict) and data["density"].get("kind") == (
+            agents, density = data.get("agents"), data.get("density")
+            if isinstance(agents, dict) and not _explicit(params, "agents"):
+                agents["seed"] = agent_seed
+            random_density = isinstance(density, dict) and density.get("kind") == (
                 "random_mixture"
-            ):
-                data["density"]["seed"] = density_seed
+            )
+            if random_density and not _explicit(params, "density"):
+                density["seed"] = density_seed  # type: ignore[index]
             label = ", ".join(f"{k} = {v!r}" for k, v in params.items()) or "the base"
             try:
                 sc = from_dict(data, base_dir=base_dir)
@@ -191,28 +241,40 @@ def build_runs(base: dict[str, Any], table: _SweepTable, base_dir: Path) -> list
                 raise SweepError(f"with {label}: {exc}") from None
             runs.append(
                 SweepRun(
-                    run_id=_run_id(resolved),
+                    run_id=_run_id(params, r, resolved),
                     params=params,
                     replicate=r,
-                    seed=agent_seed,
+                    seed=_seed(agents),
                     scenario=resolved,
                     base_dir=str(base_dir),
+                    density_seed=_seed(density) if random_density else None,
                 )
             )
     return runs
 
 
+def _seed(table: object) -> int | None:
+    # Read back from the table validated, so the label is the seed that ran.
+    seed = table.get("seed", 0) if isinstance(table, dict) else None
+    return None if seed is None else int(seed)
+
+
 # ---------------------------------------------------------------------- one run
+
+
+def _labels(run: SweepRun) -> dict[str, Any]:
+    return {
+        "run_id": run.run_id,
+        "replicate": run.replicate,
+        "seed": run.seed,
+        "density_seed": run.density_seed,
+        **{f"param:{k}": v for k, v in run.params.items()},
+    }
 
 
 def execute(run: SweepRun) -> dict[str, Any]:
     """Run one sweep run; never raises: a failure becomes a row with its error."""
-    row: dict[str, Any] = {
-        "run_id": run.run_id,
-        "replicate": run.replicate,
-        "seed": run.seed,
-        **{f"param:{k}": v for k, v in run.params.items()},
-    }
+    row: dict[str, Any] = _labels(run)
     start = time.perf_counter()
     try:
         _single_threaded()
@@ -283,13 +345,14 @@ class _Parts:
         table = pa.Table.from_pylist([_normalize(r) for r in self.rows], schema=_schema(self.rows))
         name = f"part-{self.count:05d}-{os.getpid()}-{int(time.time() * 1e3)}.parquet"
         atomic_write(self.folder / name, lambda tmp: pq.write_table(table, tmp))
+        record_outputs(self.folder.parent, [f"{self.folder.name}/{name}"], kind="sweep")
         self.count += 1
         self.rows = []
         self.last = time.monotonic()
 
 
 _TEXT = ("run_id", "status", "error", "strategy")
-_INT = ("replicate", "seed", "n_agents", "time_steps", "n_searches", "n_inactive")
+_INT = ("replicate", "seed", "density_seed", "n_agents", "time_steps", "n_searches", "n_inactive")
 
 
 def _normalize(row: dict[str, Any]) -> dict[str, Any]:
@@ -322,15 +385,43 @@ def _schema(rows: list[dict[str, Any]]):
     return pa.schema(fields)
 
 
+class SweepWarning(UserWarning):
+    """Something found in a sweep folder that was dealt with (a damaged part set aside)."""
+
+
 def read_runs(out: str | os.PathLike[str]):
-    """All rows written so far, as a pandas DataFrame (empty if none)."""
+    """All rows written so far, one per run, as a pandas DataFrame (empty if none).
+
+    A run written twice (two writers, a killed worker's retry) counts once: its
+    successful row if it has one, else its last. A part that cannot be read (a
+    truncated file) is renamed ``*.parquet.damaged`` with a :class:`SweepWarning`, so
+    a resumed sweep runs its runs again.
+    """
+    import warnings
+
     import pandas as pd
+    import pyarrow as pa
 
     folder = Path(out) / RUNS
     parts = sorted(folder.glob("part-*.parquet")) if folder.is_dir() else []
-    if not parts:
+    tables = []
+    for p in parts:
+        try:
+            tables.append(pd.read_parquet(p))
+        except (OSError, ValueError, pa.ArrowException) as exc:
+            aside = p.with_name(p.name + ".damaged")
+            os.replace(p, aside)
+            warnings.warn(
+                f"{p} cannot be read ({exc}); set aside as {aside.name}, its runs will run again",
+                SweepWarning,
+                stacklevel=2,
+            )
+    if not tables:
         return pd.DataFrame(columns=["run_id", "status"])
-    return pd.concat([pd.read_parquet(p) for p in parts], ignore_index=True)
+    table = pd.concat(tables, ignore_index=True)
+    table["_ok"] = table["status"] == "ok"
+    table = table.sort_values("_ok", kind="stable").drop_duplicates("run_id", keep="last")
+    return table.drop(columns="_ok").sort_index().reset_index(drop=True)
 
 
 # ---------------------------------------------------------------------- executors
@@ -349,6 +440,9 @@ def _executor(workers: int, scheduler: str | None):
     return _dask(workers, scheduler) if have_dask else _pool(workers)
 
 
+_CONNECT_TIMEOUT = "10s"
+
+
 @contextlib.contextmanager
 def _dask(workers: int, scheduler: str | None) -> Iterator[Callable]:
     from distributed import Client, LocalCluster, as_completed
@@ -365,7 +459,12 @@ def _dask(workers: int, scheduler: str | None) -> Iterator[Callable]:
         )
         client = Client(cluster)
     else:
-        client = Client(scheduler)
+        try:
+            client = Client(scheduler, timeout=_CONNECT_TIMEOUT)
+        except (OSError, ValueError, TypeError) as exc:
+            raise SweepError(
+                f"--scheduler {scheduler!r}: cannot connect ({type(exc).__name__}: {exc})"
+            ) from None
 
     def submit_all(runs: list[SweepRun]) -> Iterator[dict[str, Any]]:
         futures = [
@@ -378,10 +477,7 @@ def _dask(workers: int, scheduler: str | None) -> Iterator[Callable]:
             except Exception as exc:
                 run = runs[futures.index(fut)]
                 yield {
-                    "run_id": run.run_id,
-                    "replicate": run.replicate,
-                    "seed": run.seed,
-                    **{f"param:{k}": v for k, v in run.params.items()},
+                    **_labels(run),
                     "status": "failed",
                     "error": f"{type(exc).__name__}: {exc}",
                 }
@@ -439,6 +535,7 @@ def sweep(
     workers: int | None = None,
     scheduler: str | None = None,
     resume: bool = False,
+    max_runs: int = MAX_RUNS,
     progress: Callable[[SweepProgress], None] | None = None,
     on_executor: Callable[[Any], None] | None = None,
 ):
@@ -456,6 +553,8 @@ def sweep(
         Address of a running Dask scheduler to use instead of a local cluster.
     resume : bool, default False
         Skip every run already in ``out/runs.parquet``.
+    max_runs : int, default MAX_RUNS
+        Refuse a sweep of more runs than this, before building any.
     progress : callable, optional
         Called with a :class:`SweepProgress` after each run.
     on_executor : callable, optional
@@ -469,39 +568,50 @@ def sweep(
     Raises
     ------
     SweepError
-        On a bad sweep file (nothing is written), or when ``out`` already holds runs
-        and ``resume`` is False.
+        On a bad sweep file or an unreachable scheduler (nothing is written), or when
+        ``out`` already holds runs and ``resume`` is False.
+    OutputError
+        If ``out`` is not a folder gvsearch may write a sweep into (see
+        :func:`gvsearch._io.prepare_output`), or another process is writing it.
     """
-
-    runs = load_sweep(spec)
-    out = Path(out)
-    existing = read_runs(out)
-    if len(existing) and not resume:
-        raise SweepError(f"{out} already holds {len(existing)} runs; pass --resume to continue")
-    done_ids = set(existing["run_id"]) if len(existing) else set()
-    todo = [r for r in runs if r.run_id not in done_ids]
-    skipped = len(runs) - len(todo)
-    out.mkdir(parents=True, exist_ok=True)
-    atomic_text(out / "sweep.toml", Path(spec).read_text(encoding="utf-8"))
-    writer = _Parts(out / RUNS)
-    n_workers = workers or os.cpu_count() or 1
-    done = failed = 0
-    try:
-        if todo:
-            with _executor(n_workers, scheduler) as submit_all:
-                if on_executor is not None:
+    runs = load_sweep(spec, max_runs=max_runs)
+    # A sweep folder grows in place over several calls: reuse, never replace.
+    out = prepare_output(out, kind="sweep", reuse=True)
+    with output_lock(out):
+        existing = read_runs(out)
+        if len(existing) and not resume:
+            raise SweepError(
+                f"{out} already holds {len(existing)} runs; pass --resume to continue"
+            )
+        done_ids = set(existing["run_id"]) if len(existing) else set()
+        todo = [r for r in runs if r.run_id not in done_ids]
+        skipped = len(runs) - len(todo)
+        n_workers = workers or os.cpu_count() or 1
+        done = failed = 0
+        with _executor(n_workers, scheduler) if todo else contextlib.nullcontext() as submit_all:
+            out.mkdir(parents=True, exist_ok=True)
+            atomic_text(out / "sweep.toml", Path(spec).read_text(encoding="utf-8"))
+            record_outputs(out, ["sweep.toml"], kind="sweep")
+            writer = _Parts(out / RUNS)
+            try:
+                if on_executor is not None and submit_all is not None:
                     on_executor(submit_all)
-                for row in submit_all(todo):
+                for row in submit_all(todo) if todo else ():
                     writer.add(row)
                     done += 1
                     failed += row.get("status") != "ok"
                     if progress is not None:
                         progress(SweepProgress(done, failed, len(todo), skipped))
-    finally:
-        writer.flush()
+            finally:
+                writer.flush()
+        return _finish(runs, out)
+
+
+def _finish(runs: list[SweepRun], out: Path):
     table = read_runs(out)
     table = table[table["run_id"].isin({r.run_id for r in runs})]
     from ._stats import write_summary
 
     write_summary(table, [*runs[0].params] if runs else [], out)
+    record_outputs(out, ["summary.csv", "comparison.png"], kind="sweep")
     return table.reset_index(drop=True)
