@@ -117,15 +117,39 @@ def test_existing_output_is_kept_unless_overwrite(tmp_path):
     out = tmp_path / "out"
     out.mkdir()
     (out / "precious.txt").write_text("keep me")
+    for extra in ([], ["--overwrite"]):
+        r = runner.invoke(app, ["run", str(scen), "--out", str(out), "-q", *extra])
+        assert r.exit_code == 1 and "did not write" in r.output
+    assert [p.name for p in out.iterdir()] == ["precious.txt"]
+    (out / "precious.txt").unlink()
     r = runner.invoke(app, ["run", str(scen), "--out", str(out), "-q"])
+    assert r.exit_code == 0
+    (out / "notes.md").write_text("my notes on this run")
+    r = runner.invoke(app, ["run", str(scen), "--out", str(out), "-q", "--no-figures"])
     assert r.exit_code == 1 and "--overwrite" in r.output
-    assert (out / "precious.txt").read_text() == "keep me"
+    assert (out / "trajectories.png").exists()
     r = runner.invoke(
         app, ["run", str(scen), "--out", str(out), "-q", "--overwrite", "--no-figures"]
     )
     assert r.exit_code == 0
-    assert not (out / "precious.txt").exists() and (out / "summary.json").exists()
+    assert (out / "notes.md").read_text() == "my notes on this run"
+    assert (out / "summary.json").exists()
     assert not any(p.suffix == ".png" for p in out.iterdir())
+
+
+@pytest.mark.parametrize("out", [".", "..", "$PWD", "file", "dangling"])
+def test_unusable_out_is_refused_before_any_work(tmp_path, monkeypatch, out):
+    scen = coarse(EXAMPLES[0], tmp_path)
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "file").write_text("x")
+    (tmp_path / "dangling").symlink_to(tmp_path / "gone")
+    before = sorted(p.name for p in tmp_path.iterdir())
+    target = str(tmp_path) if out == "$PWD" else out
+    r = runner.invoke(app, ["run", str(scen), "--out", target, "-q", "--overwrite"])
+    assert r.exit_code == 1, r.output
+    assert r.output.startswith("error: --out") and "Traceback" not in r.output
+    assert sorted(p.name for p in tmp_path.iterdir()) == before
+    assert scen.exists()
 
 
 def test_validate_and_plot(tmp_path):

@@ -85,7 +85,7 @@ def test_a_user_file_the_new_output_would_replace_is_refused(tmp_path):
     out = _written(tmp_path / "out", files=("a.txt",))
     (out / "b.txt").write_text("mine")
     with (
-        pytest.raises(OutputError, match="b.txt"),
+        pytest.raises(OutputError, match=r"b\.txt"),
         atomic_directory(out, overwrite=True, kind="run") as tmp,
     ):
         (tmp / "b.txt").write_text("gvsearch's")
@@ -134,7 +134,7 @@ def test_links_and_files_are_refused(tmp_path):
     (tmp_path / "link").symlink_to(tmp_path / "real")
     with pytest.raises(OutputError, match="is a file"):
         prepare_output(tmp_path / "file", kind="run")
-    with pytest.raises(OutputError, match="under|is a file"):
+    with pytest.raises(OutputError, match="is a file, not a folder"):
         prepare_output(tmp_path / "file" / "out", kind="run")
     with pytest.raises(OutputError, match="dangling symbolic link"):
         prepare_output(tmp_path / "dangling", kind="run")

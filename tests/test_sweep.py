@@ -1,6 +1,7 @@
 """`gvsearch sweep`: reproducible, resumable, loss-free studies on Dask."""
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -8,6 +9,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
@@ -235,3 +237,184 @@ def test_an_existing_scheduler_is_used(tmp_path):
         assert len(cluster.scheduler.task_prefixes) > 0  # the work went through it
     local = sweep(s, tmp_path / "local", workers=1)
     assert _key(read_runs(tmp_path / "o")).equals(_key(local))
+
+
+SEEDED = """
+[base]
+domain = {{ lower = [0.0, 0.0], upper = [10.0, 10.0], cells = [20, 20] }}
+density = {density}
+agents = {agents}
+strategy = {{ name = "hsds", tolerance = 0.1, target = 0.3, max_time = 20 }}
+
+[sweep]
+replicates = {replicates}
+
+[sweep.grid]
+{grid}
+"""
+
+
+def seeded(tmp_path, *, density, agents, grid, replicates):
+    p = tmp_path / "seeded.toml"
+    p.write_text(SEEDED.format(density=density, agents=agents, grid=grid, replicates=replicates))
+    return p
+
+
+def test_seeds_in_the_grid_win_and_every_run_has_its_own_key(tmp_path):
+    p = seeded(
+        tmp_path,
+        density='{ kind = "random_mixture", components = 2 }',
+        agents="{ count = 2 }",
+        grid='"agents.seed" = [1, 2, 3]\n"density.seed" = [10, 20]',
+        replicates=2,
+    )
+    runs = load_sweep(p)
+    assert len(runs) == 12 and len({r.run_id for r in runs}) == 12
+    for r in runs:
+        assert r.scenario["agents"] == load_sweep(p)[runs.index(r)].scenario["agents"]
+        assert r.seed == r.params["agents.seed"] and r.density_seed == r.params["density.seed"]
+        assert r.scenario["density"]["seed"] == r.params["density.seed"]
+    # The agents that ran are the ones seed 1, 2 or 3 draws.
+    positions = {r.seed: r.scenario["agents"][0]["position"] for r in runs}
+    assert len(set(map(tuple, positions.values()))) == 3
+    table = sweep(p, tmp_path / "out", workers=1)
+    assert len(table) == 12 and table["run_id"].is_unique
+    assert sorted(zip(table["seed"], table["density_seed"])) == sorted(
+        (r.seed, r.density_seed) for r in runs
+    )
+    summary = pd.read_csv(tmp_path / "out" / "summary.csv")
+    counts = summary[summary["metric"] == "final_mean_uncertainty"]["count"]
+    assert len(counts) == 6 and (counts == 2).all()
+
+
+def test_replicates_of_a_base_without_randomness_are_all_kept(tmp_path):
+    p = seeded(
+        tmp_path,
+        density='{ kind = "uniform" }',
+        agents='[{ position = [2.0, 2.0], sensor = { kind = "gaussian", k = 0.8, alpha = 0.1 } }]',
+        grid="",
+        replicates=5,
+    )
+    runs = load_sweep(p)
+    assert [r.replicate for r in runs] == [0, 1, 2, 3, 4]
+    assert len({r.run_id for r in runs}) == 5 and all(r.seed is None for r in runs)
+    table = sweep(p, tmp_path / "out", workers=1)
+    assert sorted(table["replicate"]) == [0, 1, 2, 3, 4]
+
+
+def test_a_value_listed_twice_is_an_error(tmp_path):
+    p = seeded(
+        tmp_path,
+        density='{ kind = "uniform" }',
+        agents="{ count = 2 }",
+        grid='"agents.count" = [2, 3, 2]',
+        replicates=1,
+    )
+    with pytest.raises(SweepError, match=r"agents.count.*2 is listed more than once"):
+        load_sweep(p)
+
+
+def test_a_huge_sweep_is_refused_before_it_is_built(tmp_path):
+    p = seeded(
+        tmp_path,
+        density='{ kind = "uniform" }',
+        agents="{ count = 2 }",
+        grid='"agents.count" = [2, 3]',
+        replicates="1e9",
+    )
+    with pytest.raises(SweepError, match=r"2,000,000,000 runs.*--max-runs"):
+        load_sweep(p)
+    r = CliRunner().invoke(app, ["sweep", str(p), "--out", str(tmp_path / "o")])
+    assert r.exit_code == 2 and "--max-runs" in r.output and not (tmp_path / "o").exists()
+
+
+def test_duplicate_rows_on_disk_count_once(tmp_path):
+    s = spec(tmp_path, cells=20, max_time=20, replicates=1)
+    sweep(s, tmp_path / "out", workers=1)
+    parts = sorted((tmp_path / "out" / "runs.parquet").glob("part-*.parquet"))
+    for i, part in enumerate(parts):  # what two writers appending the same runs leave
+        shutil.copy(part, part.with_name(f"part-9999{i}-copy.parquet"))
+    assert len(read_runs(tmp_path / "out")) == 4
+    table = sweep(s, tmp_path / "out", workers=1, resume=True)
+    assert len(table) == 4 and table["run_id"].is_unique
+    summary = pd.read_csv(tmp_path / "out" / "summary.csv")
+    assert (summary[summary["metric"] == "final_mean_uncertainty"]["count"] == 1).all()
+
+
+def test_a_truncated_part_is_set_aside_and_its_runs_run_again(tmp_path):
+    s = spec(tmp_path, cells=20, max_time=20, replicates=1)
+    sweep(s, tmp_path / "out", workers=1)
+    folder = tmp_path / "out" / "runs.parquet"
+    part = sorted(folder.glob("part-*.parquet"))[0]
+    lost = len(pd.read_parquet(part))
+    part.write_bytes(part.read_bytes()[:100])
+    r = CliRunner().invoke(
+        app, ["sweep", str(s), "--out", str(tmp_path / "out"), "--resume", "-q"]
+    )
+    assert r.exit_code == 0, r.output
+    assert "cannot be read" in r.output and "run again" in r.output
+    assert (folder / (part.name + ".damaged")).is_file()
+    table = read_runs(tmp_path / "out")
+    assert len(table) == 4 and table["run_id"].is_unique and (table["status"] == "ok").all()
+    assert lost >= 1
+
+
+def test_a_folder_with_the_users_files_is_refused(tmp_path):
+    s = spec(tmp_path, cells=20, max_time=20, replicates=1)
+    out = tmp_path / "mine"
+    out.mkdir()
+    (out / "summary.csv").write_text("my own summary\n")
+    r = CliRunner().invoke(app, ["sweep", str(s), "--out", str(out), "-q"])
+    assert r.exit_code == 1 and "did not write" in r.output
+    assert [p.name for p in out.iterdir()] == ["summary.csv"]
+    assert (out / "summary.csv").read_text() == "my own summary\n"
+
+
+def test_a_second_writer_is_refused(tmp_path):
+    s = spec(tmp_path, cells=20, max_time=20, replicates=1)
+    child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        (tmp_path / ".out.lock").write_text(f"{child.pid}\n")
+        r = CliRunner().invoke(app, ["sweep", str(s), "--out", str(tmp_path / "out"), "-q"])
+        assert r.exit_code == 1 and f"being written by process {child.pid}" in r.output
+    finally:
+        child.kill()
+        child.wait()
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("address", ["tcp://127.0.0.1:1", "not an address::"])
+def test_a_bad_scheduler_is_a_clear_error(tmp_path, address):
+    s = spec(tmp_path, cells=20, max_time=20, replicates=1)
+    r = CliRunner().invoke(
+        app, ["sweep", str(s), "--out", str(tmp_path / "o"), "-q", "--scheduler", address]
+    )
+    assert r.exit_code == 2 and "--scheduler" in r.output and "cannot connect" in r.output
+    assert not (tmp_path / "o").exists()
+
+
+def test_the_local_cluster_serves_no_http(tmp_path):
+    import psutil
+
+    def listening() -> set[int]:
+        conns = psutil.Process().net_connections(kind="tcp")
+        return {c.laddr.port for c in conns if c.status == psutil.CONN_LISTEN}
+
+    before = listening()
+    seen = {}
+
+    def look(submit_all):
+        client = submit_all.client
+        comms = [client.scheduler.address, *(n.address for n in client.cluster.workers.values())]
+        seen["comms"] = {int(a.rsplit(":", 1)[1]) for a in comms}
+        seen["ports"] = listening() - before
+
+    sweep(
+        spec(tmp_path, cells=20, max_time=20, replicates=1),
+        tmp_path / "o",
+        workers=1,
+        on_executor=look,
+    )
+    # This process hosts the scheduler and the nannies: their comm ports are all it
+    # listens on (no HTTP server, on 8787 or elsewhere).
+    assert seen["ports"] == seen["comms"] and 8787 not in seen["ports"]

@@ -2,14 +2,20 @@
 
 from __future__ import annotations
 
+import contextlib
+import shlex
 import time
+import warnings
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Annotated
 
 import typer
 from rich.console import Console
 
+from .._io import OutputError
 from ..scenarios._scenario import ScenarioError, load_scenario
+from ..studies._sweep import MAX_RUNS
 
 app = typer.Typer(
     name="gvsearch",
@@ -29,6 +35,21 @@ err = Console(stderr=True)
 def _fail(message: str, code: int = 1) -> None:
     err.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
     raise typer.Exit(code)
+
+
+@contextlib.contextmanager
+def _warnings_to_stderr() -> Iterator[None]:
+    """Our warnings as one line each on stderr, without a source location."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("always", UserWarning)
+        old = warnings.showwarning
+        warnings.showwarning = lambda message, *args, **kwargs: err.print(
+            f"[bold yellow]warning:[/] {message}", highlight=False, soft_wrap=True
+        )
+        try:
+            yield
+        finally:
+            warnings.showwarning = old
 
 
 def _agg() -> None:
@@ -162,14 +183,16 @@ def run(
     except RunInterrupted as exc:
         if bar is not None:
             bar.close()
-        extra = f" --checkpoint-every {checkpoint_every}" if checkpoint_every else ""
-        _fail(f"{exc}. Resume with: gvsearch run --resume {exc.out}{extra}", code=130)
+        # The checkpoint keeps the run's settings: the folder is all resume needs.
+        _fail(f"{exc}. Resume with: gvsearch run --resume {shlex.quote(str(exc.out))}", code=130)
     except FileNotFoundError as exc:
         _fail(str(exc), code=2)
     except KeyboardInterrupt:
         _fail(f"interrupted while writing {out}; nothing was written", code=130)
     except ValueError as exc:
         _fail(str(exc))
+    except OSError as exc:
+        _fail(f"could not write {out} ({exc}); what {out} held before is unchanged")
     finally:
         if status is not None:
             status.stop()
@@ -285,7 +308,10 @@ def reproduce(
 
     _agg()
     say = None if quiet else lambda m: err.print(f"  {m}")
-    claims = run_all(out, cells=cells, dpi=dpi, progress=say)
+    try:
+        claims = run_all(out, cells=cells, dpi=dpi, progress=say)
+    except OutputError as exc:
+        _fail(str(exc))
     held = sum(c.holds for c in claims)
     typer.echo(f"{held} of {len(claims)} claims hold; see {out / 'claims.md'}")
     if held < len(claims):
@@ -303,6 +329,9 @@ def sweep(
         str | None, typer.Option(help="Address of a running Dask scheduler to use.")
     ] = None,
     resume: Annotated[bool, typer.Option(help="Skip runs already in OUT.")] = False,
+    max_runs: Annotated[
+        int, typer.Option(help="Refuse a sweep of more runs than this.", min=1)
+    ] = MAX_RUNS,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
 ) -> None:
     """Run many scenarios: every combination of the [sweep.grid] values times
@@ -324,12 +353,22 @@ def sweep(
         bar.update(p.done, f"failed {p.failed}  skipped {p.skipped}")
 
     try:
-        table = run_sweep(
-            spec, out, workers=workers, scheduler=scheduler, resume=resume, progress=report
-        )
+        with _warnings_to_stderr():
+            table = run_sweep(
+                spec,
+                out,
+                workers=workers,
+                scheduler=scheduler,
+                resume=resume,
+                max_runs=max_runs,
+                progress=report,
+            )
     except SweepError as exc:
         bar.close()
         _fail(str(exc), code=2)
+    except OutputError as exc:
+        bar.close()
+        _fail(str(exc))
     except KeyboardInterrupt:
         bar.close()
         _fail(f"interrupted; finished runs are in {out}; rerun with --resume", code=130)

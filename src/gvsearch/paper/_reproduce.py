@@ -409,7 +409,23 @@ def reproduce(
     Returns
     -------
     list of Claim
+
+    Raises
+    ------
+    OutputError
+        If ``out`` holds anything but an earlier ``reproduce`` output (checked first).
     """
+    from .._io import output_lock, prepare_output
+
+    # Replaces only an earlier reproduce output, and says so before the long work.
+    target = prepare_output(out, overwrite=True, kind="reproduce")
+    with output_lock(target):
+        return _reproduce(target, cells=cells, dpi=dpi, progress=progress)
+
+
+def _reproduce(
+    out: Path, *, cells: int, dpi: int, progress: Callable[[str], None] | None
+) -> list[Claim]:
     from .._io import atomic_directory
 
     say = progress or (lambda msg: None)
@@ -420,7 +436,7 @@ def reproduce(
             say(f"case {case} {strat.upper()}")
     claims = measure_claims(runs, cells=cells, level=CHOICES["level"])
     say("claims")
-    with atomic_directory(out, overwrite=True) as tmp:
+    with atomic_directory(out, overwrite=True, kind="reproduce") as tmp:
         figures = _figures(runs, tmp, cells, dpi)
         say("figures")
         (tmp / "claims.csv").write_text(claims_csv(claims))

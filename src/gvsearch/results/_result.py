@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 import os
 from dataclasses import dataclass, field
@@ -286,7 +287,13 @@ class SearchResult:
         """Write the record to a netCDF file (atomically: temporary file, then rename)."""
 
         def write(tmp: Path) -> None:
-            self.to_dataset().to_netcdf(tmp, engine="h5netcdf")
+            # HDF5 crashes the interpreter (in a later flush) when a write to disk fails
+            # (disk full, file-size limit): build the file in memory and write it with
+            # Python, whose failure is a plain OSError.
+            buf = io.BytesIO()
+            self.to_dataset().to_netcdf(buf, engine="h5netcdf")
+            with open(tmp, "wb") as fh:
+                fh.write(buf.getbuffer())
 
         return atomic_write(path, write)
 

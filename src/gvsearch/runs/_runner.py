@@ -208,9 +208,13 @@ def _run_into(
     if on_start is not None:
         on_start(sim)
 
+    planned = False
+
     def save_checkpoint() -> None:
+        nonlocal planned
         ckpt.mkdir(parents=True, exist_ok=True)
-        if not (ckpt / "scenario.toml").exists():
+        # Once per process: a resume that changed a setting keeps it for the next one.
+        if not planned:
             atomic_text(ckpt / "scenario.toml", sc.to_toml())
             plan = {
                 "checkpoint_every": checkpoint_every,
@@ -219,6 +223,7 @@ def _run_into(
                 "overrides": overrides,
             }
             atomic_text(ckpt / "run.json", json.dumps(plan))
+            planned = True
         sim.save_checkpoint(ckpt / "state.npz")
 
     with _StopFlag(True) as stop:

@@ -38,9 +38,19 @@ def signature(sim: Simulation) -> str:
             "grid": [grid.lower.tolist(), grid.upper.tolist(), list(grid.shape)],
             "mask": None if mask is None else hashlib.sha256(mask.tobytes()).hexdigest(),
             "sensors": [sensor_to_dict(s) for s in sim.team.sensors],
+            "start": _start_digest(sim),
         },
         sort_keys=True,
     )
+
+
+def _start_digest(sim: Simulation) -> str:
+    # Where the agents started and the initial density: with the settings, grid and
+    # sensors, all that a scenario decides. Two scenarios differing only there must
+    # not share a checkpoint.
+    h = hashlib.sha256(np.ascontiguousarray(sim.records["positions"][0]).tobytes())
+    h.update(np.ascontiguousarray(sim.snaps[0]).tobytes())
+    return h.hexdigest()
 
 
 def write_checkpoint(sim: Simulation, path: str | os.PathLike[str]) -> Path:
@@ -84,7 +94,9 @@ def read_checkpoint(sim: Simulation, path: str | os.PathLike[str]) -> None:
     except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
         raise ValueError(f"cannot read checkpoint {path}: {exc}") from None
     sig = state.get("signature")
-    if sig is None or sig.dtype.kind != "U" or str(sig) != signature(sim):
+    if sig is None or sig.dtype.kind != "U" or sig.shape != ():
+        raise ValueError(f"checkpoint {path} has no signature: not a gvsearch checkpoint")
+    if str(sig) != signature(sim):
         raise ValueError(f"checkpoint {path} belongs to another scenario or settings")
     n, d = sim.pos.shape
     for name in ("steps", "steps_since_search", "done"):
@@ -106,6 +118,13 @@ def read_checkpoint(sim: Simulation, path: str | os.PathLike[str]) -> None:
     }
     for key, shape in shapes.items():
         _check(path, state, f"rec_{key}", shape)
+    saved = {k for k in state if k.startswith("strategy_")}
+    if saved != {f"strategy_{k}" for k in sim.state}:
+        raise ValueError(
+            f"checkpoint {path}: strategy state {sorted(saved)} does not fit the strategy"
+        )
+    for key, value in sim.state.items():
+        _check(path, state, f"strategy_{key}", np.shape(value))
     steps = int(state["steps"])
     if not 0 <= steps <= sim.n_steps_max or t != steps + 1:
         raise ValueError(f"checkpoint {path}: {t} records do not fit {steps} steps")

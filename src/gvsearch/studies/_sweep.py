@@ -445,18 +445,28 @@ _CONNECT_TIMEOUT = "10s"
 
 @contextlib.contextmanager
 def _dask(workers: int, scheduler: str | None) -> Iterator[Callable]:
+    import dask
     from distributed import Client, LocalCluster, as_completed
 
     cluster = None
     if scheduler is None:
-        cluster = LocalCluster(
-            n_workers=workers,
-            threads_per_worker=1,
-            processes=True,
-            host="127.0.0.1",
-            dashboard_address=None,
-            env={"GVSEARCH_SWEEP_WORKER": "1", "NUMBA_NUM_THREADS": "1"},
-        )
+        # Dask's comms and HTTP pages take no authentication. Comms stay on loopback;
+        # the scheduler always starts an HTTP server (on 8787 when no address is
+        # given, dashboard or not), so give it no pages, a loopback port, and stop it.
+        quiet_http = {
+            "distributed.scheduler.http.routes": [],
+            "distributed.worker.http.routes": [],
+        }
+        with dask.config.set(quiet_http):
+            cluster = LocalCluster(
+                n_workers=workers,
+                threads_per_worker=1,
+                processes=True,
+                host="127.0.0.1",
+                dashboard_address="127.0.0.1:0",
+                env={"GVSEARCH_SWEEP_WORKER": "1", "NUMBA_NUM_THREADS": "1"},
+            )
+        cluster.scheduler.http_server.stop()
         client = Client(cluster)
     else:
         try:
