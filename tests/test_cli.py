@@ -170,3 +170,36 @@ def test_help_describes_every_command():
         assert cmd in r.output
         h = runner.invoke(app, [cmd, "--help"])
         assert h.exit_code == 0 and "Usage" in h.output
+
+
+HOSTILE = {
+    "upper = [1e308, 10.0]": "domain: the box from [0.0, 0.0] to [1e+308, 10.0] is too large",
+    "upper = [1e-320, 10.0]": "is too small for (20, 20) cells",
+    "dt = 5e-324": "strategy: max_time / dt",
+    "max_time = inf": "strategy.max_time: Input should be a finite number",
+    "radius = 1e308": "agents.radius: radius must be at most 1e+150",
+}
+
+
+@pytest.mark.parametrize("change", list(HOSTILE))
+def test_validate_and_run_refuse_the_same_numbers_alike(tmp_path, change):
+    key, value = (s.strip() for s in change.split("="))
+    domain = {"lower": "[0.0, 0.0]", "upper": "[10.0, 10.0]", "cells": "[20, 20]"}
+    strategy = {"name": '"hsds"', "max_time": "20"}
+    agents = {"count": "2", "positions": "[[0.0, 1.0], [0.0, 2.0]]"}
+    table = domain if key == "upper" else strategy if key in ("dt", "max_time") else agents
+    table[key] = value
+
+    def inline(t):
+        return "{ " + ", ".join(f"{k} = {v}" for k, v in t.items()) + " }"
+
+    scen = tmp_path / "s.toml"
+    scen.write_text(
+        f"domain = {inline(domain)}\nagents = {inline(agents)}\nstrategy = {inline(strategy)}\n"
+    )
+    v = runner.invoke(app, ["validate", str(scen)])
+    r = runner.invoke(app, ["run", str(scen), "--out", str(tmp_path / "o"), "-q"])
+    for res in (v, r):
+        assert res.exit_code == 2, res.output
+        assert HOSTILE[change] in " ".join(res.output.split()) and "Traceback" not in res.output
+    assert not (tmp_path / "o").exists()

@@ -21,6 +21,8 @@ __all__ = ["CustomSensor", "GaussianSensor", "QuadraticSensor", "Sensor"]
 
 # Beyond this, alpha * r^2 overflows for distances of order 1e100 or more.
 MAX_ALPHA = 1e100
+# Beyond this, radius**2 overflows.
+MAX_RADIUS = 1e150
 
 # Codes understood by the compiled kernels (see ``_kernels.py``).
 KIND_GAUSSIAN = 0
@@ -81,7 +83,16 @@ class Sensor(ABC):
 
 
 def _positive_radius(radius: float | None) -> float | None:
-    return None if radius is None else check_number("radius", radius, sign="positive")
+    if radius is None:
+        return None
+    r = check_number("radius", radius, sign="positive")
+    # Cells are tested against radius**2, which must not overflow.
+    if r > MAX_RADIUS:
+        raise ValueError(
+            f"radius must be at most {MAX_RADIUS:g}, got {radius!r}; leave it out for a "
+            "sensor of unlimited range"
+        )
+    return r
 
 
 @dataclass(frozen=True)

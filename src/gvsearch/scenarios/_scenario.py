@@ -18,12 +18,11 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 from pydantic import (
+    AfterValidator,
     BaseModel,
     ConfigDict,
     Discriminator,
     Field,
-    NonNegativeFloat,
-    PositiveFloat,
     PositiveInt,
     PrivateAttr,
     Tag,
@@ -32,7 +31,7 @@ from pydantic import (
     model_validator,
 )
 
-from ..core._sensors import GaussianSensor, QuadraticSensor, Sensor
+from ..core._sensors import MAX_RADIUS, GaussianSensor, QuadraticSensor, Sensor
 from ..space._grid import Grid
 from ..strategies._control import ConstantSpeed, ControlLaw, Proportional, Saturated
 from ..strategies._options import SimulationOptions
@@ -50,6 +49,22 @@ class _Model(BaseModel):
 
 
 Unit = Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)]
+# Finite everywhere: an infinite time, speed or spread is refused here, by the key, not
+# later by the simulation.
+Positive = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
+NonNegative = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
+
+
+def _radius(v: float) -> float:
+    if v > MAX_RADIUS:
+        raise ValueError(
+            f"radius must be at most {MAX_RADIUS:g}, got {v:g}; leave it out for a sensor "
+            "of unlimited range"
+        )
+    return v
+
+
+Radius = Annotated[Positive, AfterValidator(_radius)]
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 Range = Annotated[list[Finite], Field(min_length=2, max_length=2)]
 
@@ -84,7 +99,7 @@ class MixtureComponent(_Model):
     """One bump ``weight * exp(-0.5 (q - mean)' S^-1 (q - mean))``; S = sigma^2 I or given."""
 
     mean: list[Finite]
-    sigma: PositiveFloat | None = None
+    sigma: Positive | None = None
     covariance: list[list[Finite]] | None = None
     weight: Unit = 1.0
 
@@ -207,7 +222,7 @@ class GaussianSpec(_Model):
     kind: Literal["gaussian"]
     k: Annotated[float, Field(gt=0.0, lt=1.0, allow_inf_nan=False)]
     alpha: Annotated[float, Field(gt=0.0, le=1e100, allow_inf_nan=False)]
-    radius: PositiveFloat | None = None
+    radius: Radius | None = None
 
     def build(self) -> Sensor:
         return GaussianSensor(self.k, self.alpha, self.radius)
@@ -217,7 +232,7 @@ class QuadraticSpec(_Model):
     """``f = -r^2`` (deploy only: Lloyd's algorithm)."""
 
     kind: Literal["quadratic"]
-    radius: PositiveFloat | None = None
+    radius: Radius | None = None
 
     def build(self) -> Sensor:
         return QuadraticSensor(self.radius)
@@ -231,8 +246,8 @@ class AgentSpec(_Model):
 
     position: list[Finite]
     sensor: SensorSpec
-    max_speed: PositiveFloat | None = None
-    speed: PositiveFloat | None = None
+    max_speed: Positive | None = None
+    speed: Positive | None = None
 
 
 class AgentGenerator(_Model):
@@ -243,12 +258,12 @@ class AgentGenerator(_Model):
     seed: int = 0
     k: Finite | Range = 0.8
     alpha: Finite | Range = 0.1
-    radius: PositiveFloat | None = None
+    radius: Radius | None = None
     positions: Literal["random"] | list[list[Finite]] = "random"
     region_lower: list[Finite] | None = None
     region_upper: list[Finite] | None = None
-    max_speed: PositiveFloat | None = None
-    speed: PositiveFloat | None = None
+    max_speed: Positive | None = None
+    speed: Positive | None = None
 
     @field_validator("k", "alpha")
     @classmethod
@@ -296,10 +311,10 @@ class StrategySpec(_Model):
     """Which strategy, and when it searches and stops."""
 
     name: Literal["hsds", "hcds"]
-    tolerance: NonNegativeFloat = 0.01
-    target: NonNegativeFloat = 0.05
-    max_time: NonNegativeFloat = 500.0
-    dt: PositiveFloat = 1.0
+    tolerance: NonNegative = 0.01
+    target: NonNegative = 0.05
+    max_time: NonNegative = 500.0
+    dt: Positive = 1.0
     max_deploy_steps: PositiveInt | None = None
 
 
@@ -307,10 +322,10 @@ class ControlSpec(_Model):
     """The control law and its parameters."""
 
     law: Literal["proportional", "saturated", "constant_speed"] = "proportional"
-    gain: PositiveFloat = 0.5
-    max_speed: PositiveFloat | None = None
-    speed: PositiveFloat | None = None
-    slow_radius: PositiveFloat = 1.0
+    gain: Positive = 0.5
+    max_speed: Positive | None = None
+    speed: Positive | None = None
+    slow_radius: Positive = 1.0
 
 
 class OutputSpec(_Model):
@@ -372,6 +387,11 @@ class Scenario(_Model):
                         f"control.{attr}: the {needed} law needs {attr}, in [control] or on "
                         f"every agent (missing for agents {missing})"
                     )
+        # What the run checks of its options, validate checks too.
+        try:
+            self.options()
+        except ValueError as exc:
+            raise ValueError(f"strategy: {exc}") from None
         return self
 
     # ------------------------------------------------------------------ builders

@@ -34,6 +34,28 @@ def available_memory() -> int | None:
         return None
 
 
+def _check_extent(
+    lo: NDArray[np.float64], hi: NDArray[np.float64], shape: tuple[int, ...]
+) -> None:
+    """Refuse a box whose volume, squared diagonal or cell volume a float64 cannot hold:
+    means, distances and integrals over it would be inf, NaN or zero."""
+    with np.errstate(over="ignore", under="ignore"):
+        side = hi - lo
+        volume = float(np.prod(side))
+        diagonal2 = float(np.sum(side * side))
+        cell = float(np.prod(side / np.asarray(shape, dtype=np.float64)))
+    if not (np.all(np.isfinite(side)) and np.isfinite(volume) and np.isfinite(diagonal2)):
+        raise ValueError(
+            f"the box from {lo.tolist()} to {hi.tolist()} is too large: its volume or "
+            "squared diagonal overflows a float64"
+        )
+    if cell < np.finfo(np.float64).tiny:
+        raise ValueError(
+            f"the box from {lo.tolist()} to {hi.tolist()} is too small for {shape} cells: "
+            "the cell volume underflows a float64"
+        )
+
+
 @dataclass(frozen=True, eq=False)
 class Grid:
     """A box ``[lower, upper]`` in R^d (d = 2 or 3) cut into ``shape`` equal cells.
@@ -85,6 +107,7 @@ class Grid:
             raise ValueError(f"upper must exceed lower in every dimension, got {lo} and {hi}")
         if any(s < 1 for s in shp):
             raise ValueError(f"shape must be positive in every dimension, got {shp}")
+        _check_extent(lo, hi, shp)
         n_cells = int(np.prod(shp, dtype=object))
         if n_cells > MAX_CELLS:
             gib = n_cells * 8 / 2**30

@@ -12,11 +12,13 @@ from ..core._backends import check_backend
 from ._control import ControlLaw, Proportional, control_from_dict
 from ._strategy import Strategy, make_strategy, strategy_from_dict
 
-__all__ = ["SAVE_PHI", "SavePhi", "SimulationOptions"]
+__all__ = ["MAX_STEPS", "SAVE_PHI", "SavePhi", "SimulationOptions"]
 
 SavePhi = Literal["none", "searches", "all"]
 #: Which density snapshots a run keeps besides the initial one.
 SAVE_PHI: tuple[str, ...] = ("none", "searches", "all")
+#: Most time steps a run may take (``max_time / dt``): each keeps a record in memory.
+MAX_STEPS = 10**8
 
 
 @dataclass(frozen=True)
@@ -71,6 +73,11 @@ class SimulationOptions:
         put(self, "tolerance", check_number("tolerance", self.tolerance, sign="non-negative"))
         put(self, "target", check_number("target", self.target, sign="non-negative"))
         put(self, "max_time", check_number("max_time", self.max_time, sign="non-negative"))
+        if self.max_time / self.dt > MAX_STEPS:
+            raise ValueError(
+                f"max_time / dt = {self.max_time:g} / {self.dt:g} is more than {MAX_STEPS:.0e} "
+                "time steps; raise dt or lower max_time"
+            )
         cap = self.max_deploy_steps
         if cap is not None:
             if isinstance(cap, bool) or not isinstance(cap, int | float) or cap != int(cap):
