@@ -83,3 +83,25 @@ def test_custom_sensor_uses_the_reference():
     s = gv.CustomSensor(lambda r2: 0.9 / (1 + r2), lambda r2: -0.9 / (1 + r2) ** 2)
     res = gv.voronoi_pass(grid, [[2, 2], [8, 8]], [s, gv.GaussianSensor(0.5, 0.1)], grid.uniform())
     assert set(np.unique(res.partition.labels)) == {0, 1}
+
+
+def test_mixed_teams_rank_near_ties_alike():
+    # k2 / k1 = exp(-alpha c) with c a difference of squared distances that occurs on
+    # the grid: many cells tie up to rounding. A quadratic sensor keeps the team out of
+    # log space, where both backends must still compute the same expression.
+    rng = np.random.default_rng(13)
+    grid = gv.Grid([0.0, 0.0], [8.0, 8.0], (32, 32))
+    cases = 0
+    while cases < 80:
+        alpha = float(rng.choice([0.25, 0.5, 1.0, 2.0]))
+        p1, p2 = (grid.lower + (rng.integers(0, 32, 2) + 0.5) * grid.spacing for _ in "ab")
+        k2 = 0.6 * np.exp(-alpha * float(rng.integers(-20, 20)) * grid.spacing[0] ** 2)
+        if not 0 < k2 < 1 or np.array_equal(p1, p2):
+            continue
+        team = [gv.GaussianSensor(0.6, alpha), gv.GaussianSensor(k2, alpha), gv.QuadraticSensor()]
+        pos = np.array([p1, p2, [7.99, 7.99]])
+        phi = rng.random(grid.shape)
+        a = gv.voronoi_pass(grid, pos, team, phi, backend="numba")
+        b = gv.voronoi_pass(grid, pos, team, phi, backend="numpy")
+        assert_same_pass(a, b)
+        cases += 1

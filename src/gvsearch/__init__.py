@@ -12,6 +12,7 @@ and run folders), ``figures``, ``studies`` (sweeps), ``paper`` (the reproduction
 ``cli``. Everything a user needs is importable from ``gvsearch`` itself.
 """
 
+from ._io import OutputBusyError, OutputError
 from .core import (
     CustomSensor,
     GaussianSensor,
@@ -58,6 +59,8 @@ __all__ = [
     "Domain",
     "GaussianSensor",
     "Grid",
+    "OutputBusyError",
+    "OutputError",
     "Partition",
     "PassResult",
     "Progress",

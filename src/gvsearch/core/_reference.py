@@ -10,6 +10,7 @@ from numpy.typing import NDArray
 
 from ..space._grid import Grid
 from . import config
+from ._sensors import KIND_GAUSSIAN, Sensor
 from ._team import OUTSIDE, UNREACHED, Team
 
 __all__ = ["numpy_pass"]
@@ -48,7 +49,7 @@ def numpy_pass(
         win = np.full(idx.size, UNREACHED, dtype=np.int32)
         for i, s in enumerate(team):
             r2 = _squared_distance(q, pos[i])
-            sc = s.log_node(r2) if log_space else s.node(r2)
+            sc = s.log_node(r2) if log_space else _rank(s, r2)
             if s.radius is not None:
                 sc = np.where(r2 <= s.radius**2, sc, -np.inf)
             better = sc > best
@@ -73,6 +74,19 @@ def numpy_pass(
             s1[i] += w @ (q[sel] - pos[i])
     phi_used = phi_out.reshape(grid.shape) if do_search else phi
     return labels.reshape(grid.shape), value.reshape(grid.shape), phi_used, s0, s1, h_sum
+
+
+def _rank(sensor: Sensor, r2: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The node value cells are ranked by outside log space, computed as the kernel does.
+
+    The kernel takes ``exp(log k - alpha r^2)`` for a Gaussian sensor, which can differ
+    from ``k exp(-alpha r^2)`` in the last bit and so flip a near tie in a mixed team.
+    """
+    params = sensor._kernel_params()
+    if params is not None and params[0] == KIND_GAUSSIAN:
+        _, log_k, alpha = params
+        return np.exp(log_k - alpha * r2)
+    return sensor.node(r2)
 
 
 def _squared_distance(q: NDArray[np.float64], p: NDArray[np.float64]) -> NDArray[np.float64]:
