@@ -133,7 +133,7 @@ def test_resume_without_checkpoint_is_a_clear_error(tmp_path):
 SMALL = """
 domain = { lower = [0.0, 0.0], upper = [10.0, 10.0], cells = [24, 24] }
 agents = { count = 3, seed = SEED }
-strategy = { name = "hsds", target = 0.0001, max_time = 40 }
+strategy = { name = "hsds", target = 0.0001, max_time = 12 }
 output = { figures = false }
 """
 

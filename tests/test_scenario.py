@@ -196,3 +196,54 @@ _values = st.recursive(
 @given(st.dictionaries(_keys, _values, max_size=6))
 def test_dump_toml_round_trips(doc):
     assert tomllib.loads(dump_toml(doc)) == doc
+
+
+def _crafted_header(path, shape):
+    np.save(path, np.ones((40, 40)))
+    raw = path.read_bytes()
+    old = b"(40, 40)"
+    new = repr(shape).encode()
+    header_len = int.from_bytes(raw[8:10], "little")
+    header = raw[10 : 10 + header_len].replace(old, new)
+    header = header.rstrip(b" \n").ljust(header_len - 1) + b"\n"
+    assert len(header) == header_len
+    path.write_bytes(raw[:10] + header + raw[10 + header_len :])
+
+
+@pytest.mark.parametrize(
+    "kind, match",
+    [
+        ("npz", r"a \.npz archive.*numpy\.save"),
+        ("complex", "holds complex128 values"),
+        ("string", "holds <U1 values"),
+        ("datetime", r"holds datetime64\[s\] values"),
+        ("record", "holds .*'a'.* values"),
+        ("huge", r"shape \(10000000000, 10000000000\)"),
+        ("truncated", "cannot read"),
+    ],
+)
+def test_density_files_of_the_wrong_kind_are_refused(tmp_path, kind, match):
+    path = tmp_path / "phi.npy"
+    grid = (40, 40)
+    if kind == "npz":
+        with path.open("wb") as fh:
+            np.savez(fh, phi=np.ones(grid))
+    elif kind == "huge":
+        _crafted_header(path, (10**10, 10**10))
+    elif kind == "truncated":
+        np.save(path, np.ones(grid))
+        path.write_bytes(path.read_bytes()[:500])
+    else:
+        dtype = {"complex": complex, "string": "U1", "datetime": "datetime64[s]"}.get(
+            kind, [("a", float)]
+        )
+        np.save(path, np.zeros(grid, dtype=dtype))
+    text = BASE + '[density]\nkind = "file"\npath = "phi.npy"\n'
+    with pytest.raises(gv.ScenarioError, match=r"density\.path: .*" + match):
+        gv.load_scenario(write(tmp_path, text))
+
+
+def test_toml_nested_thousands_deep_is_a_clear_error(tmp_path):
+    p = write(tmp_path, "a = " + "[" * 5000 + "]" * 5000)
+    with pytest.raises(gv.ScenarioError, match="too deeply"):
+        gv.load_scenario(p)

@@ -156,14 +156,20 @@ class FileDensity(_Model):
         path = path if path.is_absolute() else base_dir / path
         if not path.is_file():
             raise ValueError(f"file not found: {path}")
+        shape, dtype = _npy_header(path)
+        # Checked from the header, before reading: a crafted shape must not allocate.
+        if shape != grid.shape:
+            raise ValueError(
+                f"{path} holds an array of shape {shape}; domain.cells is {grid.shape}"
+            )
+        if dtype.kind not in "biuf":
+            raise ValueError(
+                f"{path} holds {dtype} values; give real numbers (bool, integer or float)"
+            )
         try:
             arr = np.load(path, allow_pickle=False)
-        except (OSError, ValueError) as exc:
+        except (OSError, ValueError, EOFError) as exc:
             raise ValueError(f"cannot read {path} as a .npy array: {exc}") from None
-        if arr.shape != grid.shape:
-            raise ValueError(
-                f"{path} holds an array of shape {arr.shape}; domain.cells is {grid.shape}"
-            )
         arr = np.asarray(arr, dtype=np.float64)
         if not np.all(np.isfinite(arr)):
             raise ValueError(f"{path} holds NaN or infinite values")
@@ -173,6 +179,23 @@ class FileDensity(_Model):
                 "lie in [0, 1]"
             )
         return arr
+
+
+def _npy_header(path: Path) -> tuple[tuple[int, ...], np.dtype[Any]]:
+    """Shape and dtype a ``.npy`` file declares, read without loading the array."""
+    fmt = np.lib.format
+    try:
+        with path.open("rb") as fh:
+            version = fmt.read_magic(fh)
+            read = fmt.read_array_header_1_0 if version == (1, 0) else fmt.read_array_header_2_0
+            shape, _, dtype = read(fh)
+    except (OSError, ValueError, EOFError) as exc:
+        with path.open("rb") as fh:
+            what = "a .npz archive" if fh.read(2) == b"PK" else "not a .npy file"
+        raise ValueError(
+            f"cannot read {path} as a .npy array ({what}: {exc}); save one array with numpy.save"
+        ) from None
+    return tuple(shape), dtype
 
 
 class RandomMixtureDensity(_Model):
@@ -604,6 +627,8 @@ def read_toml(path: Path, what: str, error: type[ValueError]) -> dict[str, Any]:
         return tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise error(f"{path} is not valid TOML: {exc}") from None
+    except RecursionError:
+        raise error(f"{path} nests arrays or tables too deeply to read") from None
     except UnicodeDecodeError:
         raise error(f"{path} is not a UTF-8 text file") from None
 
