@@ -4,6 +4,7 @@ import csv
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -203,3 +204,60 @@ def test_validate_and_run_refuse_the_same_numbers_alike(tmp_path, change):
         assert res.exit_code == 2, res.output
         assert HOSTILE[change] in " ".join(res.output.split()) and "Traceback" not in res.output
     assert not (tmp_path / "o").exists()
+
+
+def _saved_run(tmp_path):
+    grid = gv.Grid.square(10.0, 20)
+    res = gv.simulate(
+        grid,
+        [[1.0, 1.0], [8.0, 8.0]],
+        [gv.GaussianSensor(0.8, 0.1)] * 2,
+        grid.uniform(),
+        strategy="hsds",
+        max_time=4,
+    )
+    out = tmp_path / "run"
+    out.mkdir()
+    res.save(out / "result.nc")
+    return res, out
+
+
+@pytest.mark.parametrize("damage", ["truncated", "junk", "agents", "grid", "other"])
+@pytest.mark.parametrize("command", ["plot", "animate"])
+def test_plot_and_animate_refuse_a_crafted_record(tmp_path, damage, command):
+    res, out = _saved_run(tmp_path)
+    nc = out / "result.nc"
+    ds = res.to_dataset()
+    if damage == "truncated":
+        nc.write_bytes(nc.read_bytes()[: nc.stat().st_size // 2])
+    elif damage == "junk":
+        nc.write_bytes(b"not netCDF")
+    elif damage == "agents":
+        ds.isel(agent=[0]).to_netcdf(nc, engine="h5netcdf")
+    elif damage == "grid":
+        ds.attrs["grid_shape"] = [5, 5]
+        ds.to_netcdf(nc, engine="h5netcdf")
+    else:
+        ds[["mass"]].drop_attrs().to_netcdf(nc, engine="h5netcdf")
+    r = runner.invoke(app, [command, str(out)])
+    assert r.exit_code == 1, r.output
+    assert "cannot read" in r.output and "as a gvsearch result" in r.output
+    assert r.exception is None or isinstance(r.exception, SystemExit)
+    assert sorted(p.name for p in out.iterdir()) == ["result.nc"]
+
+
+def test_a_custom_sensor_run_plots_from_python_and_says_so_on_the_command_line(tmp_path):
+    grid = gv.Grid.square(10.0, 20)
+    custom = gv.CustomSensor(
+        lambda r2: 0.8 * np.exp(-0.1 * r2), lambda r2: -0.08 * np.exp(-0.1 * r2)
+    )
+    with pytest.warns(UserWarning):
+        res = gv.simulate(
+            grid, [[1.0, 1.0]], [custom], grid.uniform(), strategy="hsds", max_time=3
+        )
+    out = tmp_path / "run"
+    res.save(out / "result.nc")
+    r = runner.invoke(app, ["plot", str(out)])
+    assert r.exit_code == 1 and "custom" in r.output and "sensors=" in r.output
+    back = gv.SearchResult.load(out / "result.nc", sensors=[custom])
+    assert back.plot_trajectories().figure is not None

@@ -8,7 +8,7 @@ import time
 import warnings
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated, NoReturn
 
 import typer
 from rich.console import Console
@@ -16,6 +16,9 @@ from rich.console import Console
 from .._io import OutputError
 from ..scenarios._scenario import ScenarioError, load_scenario
 from ..studies._sweep import MAX_RUNS
+
+if TYPE_CHECKING:
+    from ..results._result import SearchResult
 
 app = typer.Typer(
     name="gvsearch",
@@ -32,7 +35,7 @@ app = typer.Typer(
 err = Console(stderr=True)
 
 
-def _fail(message: str, code: int = 1) -> None:
+def _fail(message: str, code: int = 1) -> NoReturn:
     err.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
     raise typer.Exit(code)
 
@@ -236,15 +239,30 @@ def plot(
     result_dir: Annotated[Path, typer.Argument(help="A folder written by `gvsearch run`.")],
 ) -> None:
     """(Re)draw the figures of a saved run into its folder."""
-    from ..results._result import SearchResult
     from ..runs._outputs import write_figures
 
     _agg()
+    for path in write_figures(_load_result(result_dir), result_dir):
+        typer.echo(str(path))
+
+
+def _load_result(result_dir: Path) -> SearchResult:
+    """The SearchResult of a run folder, or a clear error."""
+    from ..results._result import SearchResult
+
     nc = result_dir / "result.nc"
     if not nc.is_file():
         _fail(f"{nc} not found; give a folder written by `gvsearch run`")
-    for path in write_figures(SearchResult.load(nc), result_dir):
-        typer.echo(str(path))
+    try:
+        return SearchResult.load(nc)
+    except ValueError as exc:
+        hint = (
+            " (a run with custom sensors: plot it from Python with "
+            "SearchResult.load(path, sensors=...))"
+            if "custom" in str(exc)
+            else ""
+        )
+        _fail(f"{exc}{hint}")
 
 
 @app.command()
@@ -263,18 +281,14 @@ def animate(
     GIF through Pillow; MP4 through the ffmpeg that imageio-ffmpeg bundles.
     """
     from ..figures._plot import animate as render
-    from ..results._result import SearchResult
 
     _agg()
     if fmt not in ("gif", "mp4"):
         _fail(f"--format must be gif or mp4, got {fmt!r}", code=2)
-    nc = result_dir / "result.nc"
-    if not nc.is_file():
-        _fail(f"{nc} not found; give a folder written by `gvsearch run`")
     target = out or result_dir / f"animation.{fmt}"
     if target.suffix.lower() != f".{fmt}":
         _fail(f"--out {target} does not end in .{fmt}", code=2)
-    result = SearchResult.load(nc)
+    result = _load_result(result_dir)
     bar = ProgressBar(result.time.size, quiet=quiet, label="rendering")
     try:
         render(

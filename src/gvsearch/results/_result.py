@@ -301,8 +301,50 @@ class SearchResult:
     def load(
         cls, path: str | os.PathLike[str], *, sensors: list[Sensor] | None = None
     ) -> SearchResult:
-        """Read a record written by :meth:`save`."""
+        """Read a record written by :meth:`save`.
+
+        Raises
+        ------
+        ValueError
+            If ``path`` is not a readable gvsearch record (truncated, crafted, another
+            netCDF file, arrays whose shapes do not fit together, custom sensors
+            without ``sensors``), naming the file and what is wrong.
+        """
         import xarray as xr
 
-        with xr.open_dataset(path, engine="h5netcdf") as ds:
-            return cls.from_dataset(ds.load(), sensors=sensors)
+        try:
+            with xr.open_dataset(path, engine="h5netcdf") as ds:
+                result = cls.from_dataset(ds.load(), sensors=sensors)
+        except (OSError, ValueError, KeyError, TypeError, IndexError) as exc:
+            detail = f"it has no {exc.args[0]!r}" if isinstance(exc, KeyError) else str(exc)
+            raise ValueError(f"cannot read {path} as a gvsearch result: {detail}") from None
+        problem = result._inconsistency()
+        if problem:
+            raise ValueError(f"cannot read {path} as a gvsearch result: {problem}")
+        return result
+
+    def _inconsistency(self) -> str | None:
+        """What makes the arrays disagree with each other, or None."""
+        t, n, d = len(self.time), len(self.sensors), self.grid.ndim
+        shapes = {
+            "time": (self.time, (t,)),
+            "positions": (self.positions, (t, n, d)),
+            "centroids": (self.centroids, (t, n, d)),
+            "mass": (self.mass, (t, n)),
+            "mean_uncertainty": (self.mean_uncertainty, (t,)),
+            "searched": (self.searched, (t,)),
+            "objective": (self.objective, (t,)),
+            "phi": (self.phi, self.grid.shape),
+            "labels": (self.labels, self.grid.shape),
+            "phi_snapshots": (self.phi_snapshots, (len(self.snapshot_time), *self.grid.shape)),
+        }
+        if self.mask is not None:
+            shapes["mask"] = (self.mask, self.grid.shape)
+        for name, (arr, shape) in shapes.items():
+            if arr.shape != shape:
+                return f"{name} has shape {arr.shape}, expected {shape}"
+        if t == 0:
+            return "no time instants"
+        if self.labels.size and (self.labels.min() < -2 or self.labels.max() >= n):
+            return f"labels outside [-2, {n}) for {n} agents"
+        return None
