@@ -20,3 +20,9 @@ def test_quick_benchmarks_produce_a_table():
 def test_bench_command_help():
     r = CliRunner().invoke(app, ["bench", "--help"])
     assert r.exit_code == 0 and "--quick" in r.output
+
+
+def test_a_missing_startup_file_fails_before_benchmarking(tmp_path):
+    r = CliRunner().invoke(app, ["bench", "--quick", "--startup", str(tmp_path / "missing.toml")])
+    assert r.exit_code == 2 and "scenario file not found" in r.output
+    assert "| 2-D pass" not in r.output  # no benchmark ran

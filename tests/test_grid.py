@@ -51,3 +51,31 @@ def test_check_field_names_the_problem():
     bad[1, 1] = np.nan
     with pytest.raises(ValueError, match="phi holds 1 NaN"):
         g.check_field("phi", bad)
+
+
+def test_memory_checks_respect_the_address_space_limit():
+    import subprocess
+    import sys
+    import textwrap
+
+    # A grid of 16 M cells needs about 0.8 GiB: refused under a limit that leaves less,
+    # with the clear message, not a MemoryError from deep inside numpy.
+    code = textwrap.dedent(
+        """
+        import resource
+        import gvsearch as gv
+        from gvsearch.space._grid import available_memory
+        with open("/proc/self/status") as fh:
+            used = next(int(l.split()[1]) * 1024 for l in fh if l.startswith("VmSize:"))
+        limit = used + 300 * 2**20
+        resource.setrlimit(resource.RLIMIT_AS, (limit, resource.getrlimit(resource.RLIMIT_AS)[1]))
+        assert available_memory() <= 300 * 2**20, available_memory()
+        try:
+            gv.Grid([0.0, 0.0], [1.0, 1.0], (4000, 4000))
+        except ValueError as exc:
+            print(exc)
+        """
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    assert "GiB of memory is available" in proc.stdout

@@ -237,7 +237,17 @@ def run_benchmarks(
     example: Path | None = None,
     report: Callable[[str], None] = print,
 ) -> list[BenchRow]:
-    """Run every case and return the rows (``quick`` shrinks the problem sizes)."""
+    """Run every case and return the rows (``quick`` shrinks the problem sizes).
+
+    Raises
+    ------
+    ScenarioError
+        If ``example`` is not a valid scenario file, before any benchmark runs.
+    """
+    if example is not None:
+        from ..scenarios._scenario import load_scenario
+
+        load_scenario(example)
     cells = 256 if quick else 1024
     rows = []
     # scikit-learn last: its own OpenMP runtime's threads linger and slow what follows.

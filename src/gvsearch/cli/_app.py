@@ -407,7 +407,10 @@ def bench(
     for key, value in machine().items():
         typer.echo(f"{key}: {value}")
     typer.echo(TABLE_HEADER)
-    run_benchmarks(repeat=repeat, quick=quick, example=startup, report=typer.echo)
+    try:
+        run_benchmarks(repeat=repeat, quick=quick, example=startup, report=typer.echo)
+    except ScenarioError as exc:
+        _fail(f"--startup {startup}:\n{exc}", code=2)
 
 
 def main() -> None:

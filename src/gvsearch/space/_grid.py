@@ -20,7 +20,19 @@ SIMULATION_BYTES_PER_CELL = 48
 
 
 def available_memory() -> int | None:
-    """Bytes of memory available to this process (Linux: MemAvailable), or None."""
+    """Bytes of memory available to this process, or None if unknown.
+
+    The smaller of the system's free memory (Linux: MemAvailable) and what the
+    address-space limit (``ulimit -v``, RLIMIT_AS) leaves this process.
+    """
+    free = _system_memory()
+    room = _address_space_left()
+    if free is None or room is None:
+        return room if free is None else free
+    return min(free, room)
+
+
+def _system_memory() -> int | None:
     try:
         with open("/proc/meminfo") as fh:
             for line in fh:
@@ -32,6 +44,27 @@ def available_memory() -> int | None:
         return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
     except (ValueError, OSError, AttributeError):
         return None
+
+
+def _address_space_left() -> int | None:
+    try:
+        import resource
+
+        limit = resource.getrlimit(resource.RLIMIT_AS)[0]
+    except (ImportError, OSError, ValueError):
+        return None
+    if limit == resource.RLIM_INFINITY:
+        return None
+    used = 0
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("VmSize:"):
+                    used = int(line.split()[1]) * 1024
+                    break
+    except (OSError, ValueError, IndexError):
+        pass
+    return max(limit - used, 0)
 
 
 def _check_extent(
