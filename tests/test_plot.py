@@ -119,3 +119,30 @@ def test_mp4_through_bundled_ffmpeg(runs, tmp_path):
     path = plot.animate(runs["hcds"], tmp_path / "a.mp4")
     head = path.read_bytes()[:12]
     assert head[4:8] == b"ftyp"  # an ISO media (MP4) container
+
+
+def test_figures_of_a_huge_team_have_no_per_agent_artists(tmp_path):
+    from gvsearch.runs._outputs import write_figures
+
+    grid = gv.Grid.square(10.0, 40)
+    rng = np.random.default_rng(5)
+    n = 5000
+    pos = rng.uniform(0.01, 9.99, (n, 2))
+    res = gv.simulate(
+        grid, pos, [gv.GaussianSensor(0.8, 2.0)] * n, grid.uniform(), strategy="hsds", max_time=2
+    )
+    art = plot.plot_trajectories(res)
+    ax = art.ax
+    assert ax.get_legend() is None and len(ax.texts) == 0
+    assert len(ax.lines) + len(ax.collections) < 10
+    assert len(art["paths"][0].get_segments()) == n
+    assert plot.plot_partition(grid, res.positions[-1], res.sensors)["labels"] == []
+    assert plot.plot_sensors(res.sensors[:30]).ax.get_legend() is None
+    written = write_figures(res, tmp_path)
+    assert [p.name for p in written] == [
+        "trajectories.png",
+        "uncertainty.png",
+        "partition.png",
+        "phi.png",
+    ]
+    plt.close("all")

@@ -49,6 +49,9 @@ __all__ = [
 # Okabe & Ito's colour-blind-safe palette (black left out: it marks nodes and lines).
 OKABE_ITO = ("#0072B2", "#E69F00", "#009E73", "#D55E00", "#56B4E9", "#CC79A7", "#F0E442")
 STRATEGY_STYLE = {"hsds": ("#0072B2", "-"), "hcds": ("#D55E00", "--")}
+#: Largest team drawn with a legend entry, a label and an artist per agent: laying out
+#: thousands of legend entries takes minutes, and they could not be read anyway.
+MAX_LABELLED = 24
 
 
 @dataclass
@@ -138,7 +141,8 @@ def plot_sensors(
     ax.set_xlim(0, r_max)
     ax.set_ylim(bottom=0)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    if len(sensors) <= MAX_LABELLED:
+        ax.legend(fontsize=8)
     return PlotResult(ax, {"lines": lines})
 
 
@@ -164,7 +168,7 @@ def plot_partition(
     standard : bool, default True
         Overlay the standard (nearest-node) Voronoi partition as dotted lines.
     annotate : bool, default True
-        Write each node's parameters beside it.
+        Write each node's parameters beside it (teams of up to :data:`MAX_LABELLED`).
 
     Returns
     -------
@@ -205,7 +209,7 @@ def plot_partition(
         )
     out["nodes"] = ax.scatter(pos[:, 0], pos[:, 1], marker="*", s=120, c="black", zorder=5)
     out["labels"] = []
-    if annotate:
+    if annotate and len(sensors) <= MAX_LABELLED:
         for i, (p, s) in enumerate(zip(pos, sensors)):
             out["labels"].append(
                 ax.annotate(
@@ -228,14 +232,20 @@ def plot_trajectories(result: SearchResult, *, ax: Axes | None = None) -> PlotRe
 
     3-D results are projected onto the x-y plane.
 
+    Teams larger than :data:`MAX_LABELLED` get no legend or labels, and one artist
+    for all paths, starts and searches.
+
     Returns
     -------
     dict
-        ``paths`` (list of Line2D), ``starts`` and ``searches`` (lists of Line2D).
+        ``paths`` (list of Line2D, one per agent), ``starts`` and ``searches`` (lists
+        of Line2D); for large teams one LineCollection, Line2D and PathCollection.
     """
     ax = _axes(ax)
     pos = result.positions
     colors = agent_colors(result.n_agents)
+    if result.n_agents > MAX_LABELLED:
+        return _many_trajectories(result, colors, ax)
     out: dict[str, Any] = {"paths": [], "starts": [], "searches": []}
     for i in range(result.n_agents):
         c = colors[i]
@@ -266,6 +276,36 @@ def plot_trajectories(result: SearchResult, *, ax: Axes | None = None) -> PlotRe
     flat = " (x-y projection)" if result.grid.ndim == 3 else ""
     ax.set_title(f"{result.strategy.upper()} trajectories{flat} ({result.n_searches} searches)")
     ax.legend(fontsize=8, loc="upper right")
+    return PlotResult(ax, out)
+
+
+def _many_trajectories(result: SearchResult, colors: list[str], ax: Axes) -> PlotResult:
+    pos = result.positions
+    s = result.searched
+    out: dict[str, Any] = {
+        "paths": [
+            ax.add_collection(
+                LineCollection(list(pos[:, :, :2].transpose(1, 0, 2)), colors=colors, lw=0.8)
+            )
+        ],
+        "starts": [ax.plot(pos[0, :, 0], pos[0, :, 1], "+", color="black", ms=4, mew=1)[0]],
+        "searches": [
+            ax.scatter(
+                pos[s, :, 0].ravel(),
+                pos[s, :, 1].ravel(),
+                s=6,
+                facecolors="none",
+                edgecolors=np.tile(colors, int(s.sum())),
+                linewidths=0.6,
+            )
+        ],
+    }
+    _domain(ax, result.grid)
+    flat = " (x-y projection)" if result.grid.ndim == 3 else ""
+    ax.set_title(
+        f"{result.strategy.upper()} trajectories{flat} ({result.n_agents} agents, "
+        f"{result.n_searches} searches)"
+    )
     return PlotResult(ax, out)
 
 
@@ -429,15 +469,17 @@ def animate(
     image, bounds, dots = art["image"], art["boundaries"], art["agents"]
     halo = [patheffects.withStroke(linewidth=2.8, foreground="white")]
     colors = agent_colors(result.n_agents)
-    trails = [ax.plot([], [], color=c, lw=1.4, path_effects=halo)[0] for c in colors]
+    # One artist for every trail: thousands of lines redrawn per frame would crawl.
+    trails = ax.add_collection(
+        LineCollection([], colors=colors, linewidths=1.4, path_effects=halo)
+    )
 
     def draw(n: int) -> None:
         i = frames[n]
         pos = result.positions[i]
         image.set_data(phi_at(result, i).T)
         bounds.set_segments(boundary_segments(grid, partition(grid, pos, result.sensors).labels))
-        for a, line in enumerate(trails):
-            line.set_data(result.positions[: i + 1, a, 0], result.positions[: i + 1, a, 1])
+        trails.set_segments(list(result.positions[: i + 1, :, :2].transpose(1, 0, 2)))
         dots.set_offsets(pos[:, :2])
         ax.set_title(
             f"{result.strategy.upper()}  t = {result.time[i]:g}  searches "
