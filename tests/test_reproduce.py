@@ -68,3 +68,18 @@ def test_reproduce_command(tmp_path):
     r = CliRunner().invoke(app, ["reproduce", "--out", str(tmp_path / "r"), "--cells", "60", "-q"])
     assert r.exit_code in (0, 1), r.output
     assert "claims hold" in r.output
+
+
+def test_reproduce_refuses_a_folder_it_did_not_write_before_any_work(tmp_path, monkeypatch):
+    import gvsearch.paper._reproduce as rp
+
+    def no_runs(*args, **kwargs):
+        raise AssertionError("the experiments ran before the folder was checked")
+
+    monkeypatch.setattr(rp, "run_scenario", no_runs)
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "paper.tex").write_text("my draft")
+    r = CliRunner().invoke(app, ["reproduce", "--out", str(mine), "-q"])
+    assert r.exit_code == 1 and "did not write" in r.output
+    assert [p.name for p in mine.iterdir()] == ["paper.tex"]
