@@ -36,6 +36,7 @@ import shutil
 import tempfile
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
+from typing import Any
 
 __all__ = [
     "MANIFEST",
@@ -116,7 +117,7 @@ def finite_json(value: object, **kwargs: object) -> str:
 # ---------------------------------------------------------------------- manifests
 
 
-def read_manifest(folder: str | os.PathLike[str]) -> dict[str, object] | None:
+def read_manifest(folder: str | os.PathLike[str]) -> dict[str, Any] | None:
     """The manifest of ``folder`` (``{"kind": str, "files": [names]}``), or None.
 
     A manifest that cannot be read counts as none: the folder is then not gvsearch's.
@@ -153,7 +154,7 @@ def record_outputs(folder: str | os.PathLike[str], names: Iterable[str], *, kind
     """
     folder = Path(folder)
     old = read_manifest(folder)
-    listed = list(old["files"]) if old is not None else []  # type: ignore[arg-type]
+    listed = list(old["files"]) if old is not None else []
     _write_manifest(folder, kind, [*listed, *names])
 
 
@@ -377,7 +378,7 @@ def atomic_directory(
 def _extras(old: Path, new: Path) -> list[str]:
     """What ``old`` holds beyond its manifest (files, links, empty folders), relative."""
     manifest = read_manifest(old)
-    listed = set() if manifest is None else set(manifest["files"])  # type: ignore[arg-type]
+    listed = set() if manifest is None else set(manifest["files"])
     extras: list[str] = []
     for top, dirs, files in os.walk(old):
         here = Path(top)

@@ -32,7 +32,7 @@ import json
 import math
 import os
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -453,7 +453,7 @@ def _dask(workers: int, scheduler: str | None) -> Iterator[Callable]:
         # Dask's comms and HTTP pages take no authentication. Comms stay on loopback;
         # the scheduler always starts an HTTP server (on 8787 when no address is
         # given, dashboard or not), so give it no pages, a loopback port, and stop it.
-        quiet_http = {
+        quiet_http: dict[str, list[str]] = {
             "distributed.scheduler.http.routes": [],
             "distributed.worker.http.routes": [],
         }
@@ -606,7 +606,8 @@ def sweep(
             try:
                 if on_executor is not None and submit_all is not None:
                     on_executor(submit_all)
-                for row in submit_all(todo) if todo else ():
+                rows: Iterable[dict[str, Any]] = () if submit_all is None else submit_all(todo)
+                for row in rows:
                     writer.add(row)
                     done += 1
                     failed += row.get("status") != "ok"
