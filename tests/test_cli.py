@@ -261,3 +261,17 @@ def test_a_custom_sensor_run_plots_from_python_and_says_so_on_the_command_line(t
     assert r.exit_code == 1 and "custom" in r.output and "sensors=" in r.output
     back = gv.SearchResult.load(out / "result.nc", sensors=[custom])
     assert back.plot_trajectories().figure is not None
+
+
+def test_figures_drawn_later_are_replaced_by_overwrite(tmp_path):
+    scen = coarse(EXAMPLES[0], tmp_path)
+    out = tmp_path / "out"
+    assert (
+        runner.invoke(app, ["run", str(scen), "--out", str(out), "-q", "--no-figures"]).exit_code
+        == 0
+    )
+    assert runner.invoke(app, ["plot", str(out)]).exit_code == 0
+    (out / "notes.md").write_text("mine")
+    r = runner.invoke(app, ["run", str(scen), "--out", str(out), "-q", "--overwrite"])
+    assert r.exit_code == 0, r.output
+    assert (out / "trajectories.png").is_file() and (out / "notes.md").read_text() == "mine"

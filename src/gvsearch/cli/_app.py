@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING, Annotated, NoReturn
 import typer
 from rich.console import Console
 
-from .._io import OutputError
+from .._io import OutputError, read_manifest, record_outputs
 from ..scenarios._scenario import ScenarioError, load_scenario
 from ..studies._sweep import MAX_RUNS
 
@@ -242,8 +242,24 @@ def plot(
     from ..runs._outputs import write_figures
 
     _agg()
-    for path in write_figures(_load_result(result_dir), result_dir):
+    written = write_figures(_load_result(result_dir), result_dir)
+    _record_in_run(result_dir, written)
+    for path in written:
         typer.echo(str(path))
+
+
+def _record_in_run(result_dir: Path, paths: list[Path]) -> None:
+    """List files drawn into a run folder in its manifest: a later --overwrite then
+    replaces them instead of taking them for the user's."""
+    manifest = read_manifest(result_dir)
+    if manifest is None or manifest["kind"] != "run":
+        return
+    inside = [
+        p.resolve().relative_to(result_dir.resolve()).as_posix()
+        for p in paths
+        if p.resolve().is_relative_to(result_dir.resolve())
+    ]
+    record_outputs(result_dir, inside, kind="run")
 
 
 def _load_result(result_dir: Path) -> SearchResult:
@@ -302,6 +318,7 @@ def animate(
         bar.close()
         _fail(str(exc))
     bar.close()
+    _record_in_run(result_dir, [target])
     typer.echo(str(target))
 
 
