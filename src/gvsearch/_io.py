@@ -28,7 +28,6 @@ Example, for a command writing a folder of its own kind::
 from __future__ import annotations
 
 import contextlib
-import errno
 import json
 import os
 import re
@@ -419,18 +418,3 @@ def _replace(target: Path, tmp: Path) -> None:
         _move(tmp, target, extras)
         raise
     shutil.rmtree(old, ignore_errors=True)
-
-
-def is_disk_full(exc: BaseException) -> bool:
-    """Whether ``exc`` (or what caused it) says the disk or a file-size limit is full."""
-    seen: set[int] = set()
-    e: BaseException | None = exc
-    while e is not None and id(e) not in seen:
-        seen.add(id(e))
-        if isinstance(e, OSError) and e.errno in (errno.ENOSPC, errno.EFBIG, errno.EDQUOT):
-            return True
-        e = e.__cause__ or e.__context__
-    return False
-
-
-__all__ += ["is_disk_full"]
