@@ -4,6 +4,7 @@ import csv
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -119,15 +120,39 @@ def test_existing_output_is_kept_unless_overwrite(tmp_path):
     out = tmp_path / "out"
     out.mkdir()
     (out / "precious.txt").write_text("keep me")
+    for extra in ([], ["--overwrite"]):
+        r = runner.invoke(app, ["run", str(scen), "--out", str(out), "-q", *extra])
+        assert r.exit_code == 1 and "did not write" in r.output
+    assert [p.name for p in out.iterdir()] == ["precious.txt"]
+    (out / "precious.txt").unlink()
     r = runner.invoke(app, ["run", str(scen), "--out", str(out), "-q"])
+    assert r.exit_code == 0
+    (out / "notes.md").write_text("my notes on this run")
+    r = runner.invoke(app, ["run", str(scen), "--out", str(out), "-q", "--no-figures"])
     assert r.exit_code == 1 and "--overwrite" in r.output
-    assert (out / "precious.txt").read_text() == "keep me"
+    assert (out / "trajectories.png").exists()
     r = runner.invoke(
         app, ["run", str(scen), "--out", str(out), "-q", "--overwrite", "--no-figures"]
     )
     assert r.exit_code == 0
-    assert not (out / "precious.txt").exists() and (out / "summary.json").exists()
+    assert (out / "notes.md").read_text() == "my notes on this run"
+    assert (out / "summary.json").exists()
     assert not any(p.suffix == ".png" for p in out.iterdir())
+
+
+@pytest.mark.parametrize("out", [".", "..", "$PWD", "file", "dangling"])
+def test_unusable_out_is_refused_before_any_work(tmp_path, monkeypatch, out):
+    scen = coarse(EXAMPLES[0], tmp_path)
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "file").write_text("x")
+    (tmp_path / "dangling").symlink_to(tmp_path / "gone")
+    before = sorted(p.name for p in tmp_path.iterdir())
+    target = str(tmp_path) if out == "$PWD" else out
+    r = runner.invoke(app, ["run", str(scen), "--out", target, "-q", "--overwrite"])
+    assert r.exit_code == 1, r.output
+    assert r.output.startswith("error: --out") and "Traceback" not in r.output
+    assert sorted(p.name for p in tmp_path.iterdir()) == before
+    assert scen.exists()
 
 
 def test_validate_and_plot(tmp_path):
@@ -166,3 +191,107 @@ def test_unknown_keys_get_a_suggestion(tmp_path):
     bad.write_text(text)
     r = CliRunner().invoke(app, ["validate", str(bad)])
     assert r.exit_code == 2 and "control.gian: unknown key (did you mean `gain`?)" in r.output
+
+
+HOSTILE = {
+    "upper = [1e308, 10.0]": "domain: the box from [0.0, 0.0] to [1e+308, 10.0] is too large",
+    "upper = [1e-320, 10.0]": "is too small for (20, 20) cells",
+    "dt = 5e-324": "strategy: max_time / dt",
+    "max_time = inf": "strategy.max_time: Input should be a finite number",
+    "radius = 1e308": "agents.radius: radius must be at most 1e+150",
+}
+
+
+@pytest.mark.parametrize("change", list(HOSTILE))
+def test_validate_and_run_refuse_the_same_numbers_alike(tmp_path, change):
+    key, value = (s.strip() for s in change.split("="))
+    domain = {"lower": "[0.0, 0.0]", "upper": "[10.0, 10.0]", "cells": "[20, 20]"}
+    strategy = {"name": '"hsds"', "max_time": "20"}
+    agents = {"count": "2", "positions": "[[0.0, 1.0], [0.0, 2.0]]"}
+    table = domain if key == "upper" else strategy if key in ("dt", "max_time") else agents
+    table[key] = value
+
+    def inline(t):
+        return "{ " + ", ".join(f"{k} = {v}" for k, v in t.items()) + " }"
+
+    scen = tmp_path / "s.toml"
+    scen.write_text(
+        f"domain = {inline(domain)}\nagents = {inline(agents)}\nstrategy = {inline(strategy)}\n"
+    )
+    v = runner.invoke(app, ["validate", str(scen)])
+    r = runner.invoke(app, ["run", str(scen), "--out", str(tmp_path / "o"), "-q"])
+    for res in (v, r):
+        assert res.exit_code == 2, res.output
+        assert HOSTILE[change] in " ".join(res.output.split()) and "Traceback" not in res.output
+    assert not (tmp_path / "o").exists()
+
+
+def _saved_run(tmp_path):
+    grid = gv.Grid.square(10.0, 20)
+    res = gv.simulate(
+        grid,
+        [[1.0, 1.0], [8.0, 8.0]],
+        [gv.GaussianSensor(0.8, 0.1)] * 2,
+        grid.uniform(),
+        strategy="hsds",
+        max_time=4,
+    )
+    out = tmp_path / "run"
+    out.mkdir()
+    res.save(out / "result.nc")
+    return res, out
+
+
+@pytest.mark.parametrize("damage", ["truncated", "junk", "agents", "grid", "other"])
+@pytest.mark.parametrize("command", ["plot", "animate"])
+def test_plot_and_animate_refuse_a_crafted_record(tmp_path, damage, command):
+    res, out = _saved_run(tmp_path)
+    nc = out / "result.nc"
+    ds = res.to_dataset()
+    if damage == "truncated":
+        nc.write_bytes(nc.read_bytes()[: nc.stat().st_size // 2])
+    elif damage == "junk":
+        nc.write_bytes(b"not netCDF")
+    elif damage == "agents":
+        ds.isel(agent=[0]).to_netcdf(nc, engine="h5netcdf")
+    elif damage == "grid":
+        ds.attrs["grid_shape"] = [5, 5]
+        ds.to_netcdf(nc, engine="h5netcdf")
+    else:
+        ds[["mass"]].drop_attrs().to_netcdf(nc, engine="h5netcdf")
+    r = runner.invoke(app, [command, str(out)])
+    assert r.exit_code == 1, r.output
+    assert "cannot read" in r.output and "as a gvsearch result" in r.output
+    assert r.exception is None or isinstance(r.exception, SystemExit)
+    assert sorted(p.name for p in out.iterdir()) == ["result.nc"]
+
+
+def test_a_custom_sensor_run_plots_from_python_and_says_so_on_the_command_line(tmp_path):
+    grid = gv.Grid.square(10.0, 20)
+    custom = gv.CustomSensor(
+        lambda r2: 0.8 * np.exp(-0.1 * r2), lambda r2: -0.08 * np.exp(-0.1 * r2)
+    )
+    with pytest.warns(UserWarning):
+        res = gv.simulate(
+            grid, [[1.0, 1.0]], [custom], grid.uniform(), strategy="hsds", max_time=3
+        )
+    out = tmp_path / "run"
+    res.save(out / "result.nc")
+    r = runner.invoke(app, ["plot", str(out)])
+    assert r.exit_code == 1 and "custom" in r.output and "sensors=" in r.output
+    back = gv.SearchResult.load(out / "result.nc", sensors=[custom])
+    assert back.plot_trajectories().figure is not None
+
+
+def test_figures_drawn_later_are_replaced_by_overwrite(tmp_path):
+    scen = coarse(EXAMPLES[0], tmp_path)
+    out = tmp_path / "out"
+    assert (
+        runner.invoke(app, ["run", str(scen), "--out", str(out), "-q", "--no-figures"]).exit_code
+        == 0
+    )
+    assert runner.invoke(app, ["plot", str(out)]).exit_code == 0
+    (out / "notes.md").write_text("mine")
+    r = runner.invoke(app, ["run", str(scen), "--out", str(out), "-q", "--overwrite"])
+    assert r.exit_code == 0, r.output
+    assert (out / "trajectories.png").is_file() and (out / "notes.md").read_text() == "mine"

@@ -372,7 +372,16 @@ def run_benchmarks(
     ``quick`` runs each case a few times with a short warm-up and skips the baselines
     that take seconds (the numpy reference on a million cells, scikit-learn), so their
     speed-ups are left blank; the whole-run rows come only with ``example``.
+
+    Raises
+    ------
+    ScenarioError
+        If ``example`` is not a valid scenario file, before any benchmark runs.
     """
+    if example is not None:
+        from ..scenarios._scenario import load_scenario
+
+        load_scenario(example)
     s = (
         _Settings(repeat=min(repeat, 3), warmup_s=0.1, baselines=False)
         if quick

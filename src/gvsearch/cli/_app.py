@@ -2,14 +2,23 @@
 
 from __future__ import annotations
 
+import contextlib
+import shlex
 import time
+import warnings
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any, NoReturn
 
 import typer
 from rich.console import Console
 
+from .._io import OutputError, read_manifest, record_outputs
 from ..scenarios._scenario import ScenarioError, load_scenario
+from ..studies._sweep import MAX_RUNS
+
+if TYPE_CHECKING:
+    from ..results._result import SearchResult
 
 app = typer.Typer(
     name="gvsearch",
@@ -26,9 +35,24 @@ app = typer.Typer(
 err = Console(stderr=True)
 
 
-def _fail(message: str, code: int = 1) -> None:
+def _fail(message: str, code: int = 1) -> NoReturn:
     err.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
     raise typer.Exit(code)
+
+
+@contextlib.contextmanager
+def _warnings_to_stderr() -> Iterator[None]:
+    """Our warnings as one line each on stderr, without a source location."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("always", UserWarning)
+        old = warnings.showwarning
+        warnings.showwarning = lambda message, *args, **kwargs: err.print(
+            f"[bold yellow]warning:[/] {message}", highlight=False, soft_wrap=True
+        )
+        try:
+            yield
+        finally:
+            warnings.showwarning = old
 
 
 def _agg() -> None:
@@ -164,14 +188,16 @@ def run(
     except RunInterrupted as exc:
         if bar is not None:
             bar.close()
-        extra = f" --checkpoint-every {checkpoint_every}" if checkpoint_every else ""
-        _fail(f"{exc}. Resume with: gvsearch run --resume {exc.out}{extra}", code=130)
+        # The checkpoint keeps the run's settings: the folder is all resume needs.
+        _fail(f"{exc}. Resume with: gvsearch run --resume {shlex.quote(str(exc.out))}", code=130)
     except FileNotFoundError as exc:
         _fail(str(exc), code=2)
     except KeyboardInterrupt:
         _fail(f"interrupted while writing {out}; nothing was written", code=130)
     except ValueError as exc:
         _fail(str(exc))
+    except OSError as exc:
+        _fail(f"could not write {out} ({exc}); what {out} held before is unchanged")
     finally:
         if status is not None:
             status.stop()
@@ -231,15 +257,46 @@ def plot(
     result_dir: Annotated[Path, typer.Argument(help="A folder written by `gvsearch run`.")],
 ) -> None:
     """(Re)draw the figures of a saved run into its folder."""
-    from ..results._result import SearchResult
     from ..runs._outputs import write_figures
 
     _agg()
+    written = write_figures(_load_result(result_dir), result_dir)
+    _record_in_run(result_dir, written)
+    for path in written:
+        typer.echo(str(path))
+
+
+def _record_in_run(result_dir: Path, paths: list[Path]) -> None:
+    """List files drawn into a run folder in its manifest: a later --overwrite then
+    replaces them instead of taking them for the user's."""
+    manifest = read_manifest(result_dir)
+    if manifest is None or manifest["kind"] != "run":
+        return
+    inside = [
+        p.resolve().relative_to(result_dir.resolve()).as_posix()
+        for p in paths
+        if p.resolve().is_relative_to(result_dir.resolve())
+    ]
+    record_outputs(result_dir, inside, kind="run")
+
+
+def _load_result(result_dir: Path) -> SearchResult:
+    """The SearchResult of a run folder, or a clear error."""
+    from ..results._result import SearchResult
+
     nc = result_dir / "result.nc"
     if not nc.is_file():
         _fail(f"{nc} not found; give a folder written by `gvsearch run`")
-    for path in write_figures(SearchResult.load(nc), result_dir):
-        typer.echo(str(path))
+    try:
+        return SearchResult.load(nc)
+    except ValueError as exc:
+        hint = (
+            " (a run with custom sensors: plot it from Python with "
+            "SearchResult.load(path, sensors=...))"
+            if "custom" in str(exc)
+            else ""
+        )
+        _fail(f"{exc}{hint}")
 
 
 @app.command()
@@ -261,18 +318,14 @@ def animate(
     GIF through Pillow; MP4 through the ffmpeg that imageio-ffmpeg bundles.
     """
     from ..figures._plot import animate as render
-    from ..results._result import SearchResult
 
     _agg()
     if fmt not in ("gif", "mp4"):
         _fail(f"--format must be gif or mp4, got {fmt!r}", code=2)
-    nc = result_dir / "result.nc"
-    if not nc.is_file():
-        _fail(f"{nc} not found; give a folder written by `gvsearch run`")
     target = out or result_dir / f"animation.{fmt}"
     if target.suffix.lower() != f".{fmt}":
         _fail(f"--out {target} does not end in .{fmt}", code=2)
-    result = SearchResult.load(nc)
+    result = _load_result(result_dir)
     bar = ProgressBar(result.time.size, quiet=quiet, label="rendering")
     try:
         render(
@@ -286,6 +339,7 @@ def animate(
         bar.close()
         _fail(str(exc))
     bar.close()
+    _record_in_run(result_dir, [target])
     typer.echo(str(target))
 
 
@@ -373,7 +427,10 @@ def reproduce(
 
     _agg()
     say = None if quiet else lambda m: err.print(f"  {m}")
-    claims = run_all(out, cells=cells, dpi=dpi, progress=say)
+    try:
+        claims = run_all(out, cells=cells, dpi=dpi, progress=say)
+    except OutputError as exc:
+        _fail(str(exc))
     own = [c for c in claims if c.kind != "number"]
     numbers = [c for c in claims if c.kind == "number"]
     held = sum(c.holds for c in own)
@@ -397,6 +454,9 @@ def sweep(
         str | None, typer.Option(help="Address of a running Dask scheduler to use.")
     ] = None,
     resume: Annotated[bool, typer.Option(help="Skip runs already in OUT.")] = False,
+    max_runs: Annotated[
+        int, typer.Option(help="Refuse a sweep of more runs than this.", min=1)
+    ] = MAX_RUNS,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
 ) -> None:
     """Run many scenarios: every combination of the [sweep.grid] values times
@@ -418,12 +478,22 @@ def sweep(
         bar.update(p.done, f"failed {p.failed}  skipped {p.skipped}")
 
     try:
-        table = run_sweep(
-            spec, out, workers=workers, scheduler=scheduler, resume=resume, progress=report
-        )
+        with _warnings_to_stderr():
+            table = run_sweep(
+                spec,
+                out,
+                workers=workers,
+                scheduler=scheduler,
+                resume=resume,
+                max_runs=max_runs,
+                progress=report,
+            )
     except SweepError as exc:
         bar.close()
         _fail(str(exc), code=2)
+    except OutputError as exc:
+        bar.close()
+        _fail(str(exc))
     except KeyboardInterrupt:
         bar.close()
         _fail(f"interrupted; finished runs are in {out}; rerun with --resume", code=130)
@@ -583,7 +653,10 @@ def bench(
     if warning:
         typer.echo(warning, err=True)
     typer.echo(TABLE_HEADER)
-    run_benchmarks(repeat=repeat, quick=quick, example=startup, report=typer.echo)
+    try:
+        run_benchmarks(repeat=repeat, quick=quick, example=startup, report=typer.echo)
+    except ScenarioError as exc:
+        _fail(f"--startup {startup}:\n{exc}", code=2)
 
 
 def _version(value: bool) -> None:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Mapping
-from typing import Any
+from typing import IO, Any
 
 import numpy as np
 
@@ -22,7 +22,7 @@ Variables = Mapping[str, tuple[tuple[str, ...], Any]]
 
 
 def write_netcdf(
-    path: str | os.PathLike[str],
+    path: str | os.PathLike[str] | IO[bytes],
     data: Variables,
     coords: Variables,
     attrs: Mapping[str, Any],
@@ -32,8 +32,8 @@ def write_netcdf(
 
     Parameters
     ----------
-    path : path
-        The file to create (overwritten).
+    path : path or binary file object
+        The file to create (overwritten), or a buffer to write it into.
     data, coords : mapping name -> (dims, array_like)
         Every dimension must have a size given by some variable; a coordinate's dims
         are ``(name,)``.

@@ -21,12 +21,11 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 from pydantic import (
+    AfterValidator,
     BaseModel,
     ConfigDict,
     Discriminator,
     Field,
-    NonNegativeFloat,
-    PositiveFloat,
     PositiveInt,
     PrivateAttr,
     Tag,
@@ -38,7 +37,7 @@ from pydantic import (
 )
 
 from ..core._backends import Backend
-from ..core._sensors import MAX_ALPHA, GaussianSensor, QuadraticSensor, Sensor
+from ..core._sensors import MAX_ALPHA, MAX_RADIUS, GaussianSensor, QuadraticSensor, Sensor
 from ..space._domain import Domain
 from ..space._grid import Grid
 from ..strategies._control import ConstantSpeed, ControlLaw, Proportional, Saturated
@@ -69,6 +68,22 @@ class _Model(BaseModel):
 
 
 Unit = Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)]
+# Finite everywhere: an infinite time, speed or spread is refused here, by the key, not
+# later by the simulation.
+Positive = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
+NonNegative = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
+
+
+def _radius(v: float) -> float:
+    if v > MAX_RADIUS:
+        raise ValueError(
+            f"radius must be at most {MAX_RADIUS:g}, got {v:g}; leave it out for a sensor "
+            "of unlimited range"
+        )
+    return v
+
+
+Radius = Annotated[Positive, AfterValidator(_radius)]
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 Range = Annotated[list[Finite], Field(min_length=2, max_length=2)]
 
@@ -103,7 +118,7 @@ class MixtureComponent(_Model):
     """One bump ``weight * exp(-0.5 (q - mean)' S^-1 (q - mean))``; S = sigma^2 I or given."""
 
     mean: list[Finite]
-    sigma: PositiveFloat | None = None
+    sigma: Positive | None = None
     covariance: list[list[Finite]] | None = None
     weight: Unit = 1.0
 
@@ -160,14 +175,20 @@ class FileDensity(_Model):
         path = path if path.is_absolute() else base_dir / path
         if not path.is_file():
             raise ValueError(f"file not found: {path}")
+        shape, dtype = _npy_header(path)
+        # Checked from the header, before reading: a crafted shape must not allocate.
+        if shape != grid.shape:
+            raise ValueError(
+                f"{path} holds an array of shape {shape}; domain.cells is {grid.shape}"
+            )
+        if dtype.kind not in "biuf":
+            raise ValueError(
+                f"{path} holds {dtype} values; give real numbers (bool, integer or float)"
+            )
         try:
             arr = np.load(path, allow_pickle=False)
-        except (OSError, ValueError) as exc:
+        except (OSError, ValueError, EOFError) as exc:
             raise ValueError(f"cannot read {path} as a .npy array: {exc}") from None
-        if arr.shape != grid.shape:
-            raise ValueError(
-                f"{path} holds an array of shape {arr.shape}; domain.cells is {grid.shape}"
-            )
         arr = np.asarray(arr, dtype=np.float64)
         if not np.all(np.isfinite(arr)):
             raise ValueError(f"{path} holds NaN or infinite values")
@@ -177,6 +198,23 @@ class FileDensity(_Model):
                 "lie in [0, 1]"
             )
         return arr
+
+
+def _npy_header(path: Path) -> tuple[tuple[int, ...], np.dtype[Any]]:
+    """Shape and dtype a ``.npy`` file declares, read without loading the array."""
+    fmt = np.lib.format
+    try:
+        with path.open("rb") as fh:
+            version = fmt.read_magic(fh)
+            read = fmt.read_array_header_1_0 if version == (1, 0) else fmt.read_array_header_2_0
+            shape, _, dtype = read(fh)
+    except (OSError, ValueError, EOFError) as exc:
+        with path.open("rb") as fh:
+            what = "a .npz archive" if fh.read(2) == b"PK" else "not a .npy file"
+        raise ValueError(
+            f"cannot read {path} as a .npy array ({what}: {exc}); save one array with numpy.save"
+        ) from None
+    return tuple(shape), dtype
 
 
 class RandomMixtureDensity(_Model):
@@ -233,9 +271,9 @@ class GaussianSpec(_Model):
     kind: Literal["gaussian"]
     k: Annotated[float, Field(gt=0.0, lt=1.0, allow_inf_nan=False)]
     alpha: Annotated[float, Field(gt=0.0, le=MAX_ALPHA, allow_inf_nan=False)] | None = None
-    radius: PositiveFloat | None = None
+    radius: Radius | None = None
     shifted: bool = False
-    half_range: PositiveFloat | None = None
+    half_range: Positive | None = None
 
     @model_validator(mode="after")
     def _shift_needs_radius(self) -> GaussianSpec:
@@ -262,7 +300,7 @@ class QuadraticSpec(_Model):
     """``f = -r^2`` (deploy only: Lloyd's algorithm)."""
 
     kind: Literal["quadratic"]
-    radius: PositiveFloat | None = None
+    radius: Radius | None = None
 
     def build(self) -> Sensor:
         return QuadraticSensor(self.radius)
@@ -278,9 +316,9 @@ class AgentSpec(_Model):
     position: list[Finite] | None = None
     lonlat: Range | None = None
     sensor: SensorSpec
-    max_speed: PositiveFloat | None = None
-    speed: PositiveFloat | None = None
-    altitude: NonNegativeFloat | None = None
+    max_speed: Positive | None = None
+    speed: Positive | None = None
+    altitude: NonNegative | None = None
 
     @model_validator(mode="after")
     def _one_place(self) -> AgentSpec:
@@ -297,12 +335,12 @@ class AgentGenerator(_Model):
     seed: int = 0
     k: Finite | Range = 0.8
     alpha: Finite | Range = 0.1
-    radius: PositiveFloat | None = None
+    radius: Radius | None = None
     positions: Literal["random"] | list[list[Finite]] = "random"
     region_lower: list[Finite] | None = None
     region_upper: list[Finite] | None = None
-    max_speed: PositiveFloat | None = None
-    speed: PositiveFloat | None = None
+    max_speed: Positive | None = None
+    speed: Positive | None = None
 
     @field_validator("k", "alpha")
     @classmethod
@@ -354,10 +392,10 @@ class StrategySpec(_Model):
     """
 
     name: str
-    tolerance: NonNegativeFloat = 0.01
-    target: NonNegativeFloat = 0.05
-    max_time: NonNegativeFloat = 500.0
-    dt: PositiveFloat = 1.0
+    tolerance: NonNegative = 0.01
+    target: NonNegative = 0.05
+    max_time: NonNegative = 500.0
+    dt: Positive = 1.0
     max_deploy_steps: PositiveInt | None = None
     detection: Literal["owner", "independent"] = "owner"
     params: dict[str, Any] = {}
@@ -402,10 +440,10 @@ class ControlSpec(_Model):
     """The control law and its parameters."""
 
     law: Literal["proportional", "saturated", "constant_speed"] = "proportional"
-    gain: PositiveFloat = 0.5
-    max_speed: PositiveFloat | None = None
-    speed: PositiveFloat | None = None
-    slow_radius: PositiveFloat = 1.0
+    gain: Positive = 0.5
+    max_speed: Positive | None = None
+    speed: Positive | None = None
+    slow_radius: Positive = 1.0
 
 
 class OutputSpec(_Model):
@@ -475,6 +513,11 @@ class Scenario(_Model):
                         f"control.{attr}: the {needed} law needs {attr}, in [control] or on "
                         f"every agent (missing for agents {missing})"
                     )
+        # What the run checks of its options, validate checks too.
+        try:
+            self.options()
+        except ValueError as exc:
+            raise ValueError(f"strategy: {exc}") from None
         return self
 
     # ------------------------------------------------------------------ builders
@@ -724,6 +767,8 @@ def read_toml(path: Path, what: str, error: type[ValueError]) -> dict[str, Any]:
         return tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise error(f"{path} is not valid TOML: {exc}") from None
+    except RecursionError:
+        raise error(f"{path} nests arrays or tables too deeply to read") from None
     except UnicodeDecodeError:
         raise error(f"{path} is not a UTF-8 text file") from None
 

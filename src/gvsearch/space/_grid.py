@@ -20,7 +20,19 @@ SIMULATION_BYTES_PER_CELL = 48
 
 
 def available_memory() -> int | None:
-    """Bytes of memory available to this process (Linux: MemAvailable), or None."""
+    """Bytes of memory available to this process, or None if unknown.
+
+    The smaller of the system's free memory (Linux: MemAvailable) and what the
+    address-space limit (``ulimit -v``, RLIMIT_AS) leaves this process.
+    """
+    free = _system_memory()
+    room = _address_space_left()
+    if free is None or room is None:
+        return room if free is None else free
+    return min(free, room)
+
+
+def _system_memory() -> int | None:
     try:
         with open("/proc/meminfo") as fh:
             for line in fh:
@@ -32,6 +44,49 @@ def available_memory() -> int | None:
         return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
     except (ValueError, OSError, AttributeError):
         return None
+
+
+def _address_space_left() -> int | None:
+    try:
+        import resource
+
+        limit = resource.getrlimit(resource.RLIMIT_AS)[0]
+    except (ImportError, OSError, ValueError):
+        return None
+    if limit == resource.RLIM_INFINITY:
+        return None
+    used = 0
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("VmSize:"):
+                    used = int(line.split()[1]) * 1024
+                    break
+    except (OSError, ValueError, IndexError):
+        pass
+    return max(limit - used, 0)
+
+
+def _check_extent(
+    lo: NDArray[np.float64], hi: NDArray[np.float64], shape: tuple[int, ...]
+) -> None:
+    """Refuse a box whose volume, squared diagonal or cell volume a float64 cannot hold:
+    means, distances and integrals over it would be inf, NaN or zero."""
+    with np.errstate(over="ignore", under="ignore"):
+        side = hi - lo
+        volume = float(np.prod(side))
+        diagonal2 = float(np.sum(side * side))
+        cell = float(np.prod(side / np.asarray(shape, dtype=np.float64)))
+    if not (np.all(np.isfinite(side)) and np.isfinite(volume) and np.isfinite(diagonal2)):
+        raise ValueError(
+            f"the box from {lo.tolist()} to {hi.tolist()} is too large: its volume or "
+            "squared diagonal overflows a float64"
+        )
+    if cell < np.finfo(np.float64).tiny:
+        raise ValueError(
+            f"the box from {lo.tolist()} to {hi.tolist()} is too small for {shape} cells: "
+            "the cell volume underflows a float64"
+        )
 
 
 @dataclass(frozen=True, eq=False)
@@ -85,6 +140,7 @@ class Grid:
             raise ValueError(f"upper must exceed lower in every dimension, got {lo} and {hi}")
         if any(s < 1 for s in shp):
             raise ValueError(f"shape must be positive in every dimension, got {shp}")
+        _check_extent(lo, hi, shp)
         n_cells = int(np.prod(shp, dtype=object))
         if n_cells > MAX_CELLS:
             gib = n_cells * 8 / 2**30

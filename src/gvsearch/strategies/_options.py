@@ -16,11 +16,13 @@ from ..core._detection import DETECTION_RULES, Detection
 from ._control import ConstantSpeed, ControlLaw, Proportional, control_from_dict
 from ._strategy import Strategy, make_strategy, strategy_from_dict
 
-__all__ = ["SAVE_PHI", "SavePhi", "SimulationOptions"]
+__all__ = ["MAX_STEPS", "SAVE_PHI", "SavePhi", "SimulationOptions"]
 
 #: Which density snapshots a run keeps besides the initial one.
 SavePhi = Literal["none", "searches", "all"]
 SAVE_PHI: tuple[str, ...] = get_args(SavePhi)
+#: Most time steps a run may take (``max_time / dt``): each keeps a record in memory.
+MAX_STEPS = 10**8
 
 
 @dataclass(frozen=True)
@@ -80,6 +82,11 @@ class SimulationOptions:
         put(self, "tolerance", check_number("tolerance", self.tolerance, sign="non-negative"))
         put(self, "target", check_number("target", self.target, sign="non-negative"))
         put(self, "max_time", check_number("max_time", self.max_time, sign="non-negative"))
+        if self.max_time / self.dt > MAX_STEPS:
+            raise ValueError(
+                f"max_time / dt = {self.max_time:g} / {self.dt:g} is more than {MAX_STEPS:.0e} "
+                "time steps; raise dt or lower max_time"
+            )
         cap = self.max_deploy_steps
         if cap is not None:
             if isinstance(cap, bool) or not isinstance(cap, int | float) or cap != int(cap):
