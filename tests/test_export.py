@@ -113,6 +113,7 @@ def geo_run(tmp_path_factory):
         mean_uncertainty=np.linspace(1, 0.5, n),
         searched=searched,
         objective=np.ones(n),
+        removed=None,  # a hand-made path: no per-agent search record
     )
     folder = tmp_path_factory.mktemp("geo") / "run"
     write_run(result, None, folder, figures=False)

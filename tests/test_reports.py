@@ -392,10 +392,16 @@ def test_pos_comes_from_the_pos_column_or_from_the_mean_uncertainty(hsds_run, tm
     shutil.copytree(hsds_run, folder)
     rows = list(csv.reader((folder / "uncertainty.csv").open()))
     given = np.linspace(0, 0.8, len(rows) - 1)  # deliberately not 1 - m/m0
+    # Runs write a pos column now; put these values in it (or add it, for old folders).
+    header = rows[0] if "pos" in rows[0] else [*rows[0], "pos"]
+    col = header.index("pos")
     with (folder / "uncertainty.csv").open("w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow([*rows[0], "pos"])
-        w.writerows([*r, repr(float(p))] for r, p in zip(rows[1:], given))
+        w.writerow(header)
+        for r, p in zip(rows[1:], given):
+            r = r + [""] * (len(header) - len(r))
+            r[col] = repr(float(p))
+            w.writerow(r)
     summary = json.loads((folder / "summary.json").read_text())
     summary |= {"pos_final": 0.8, "t50": None, "t90": None, "pos_share": [0.1, 0.2, 0.3, 0.2]}
     (folder / "summary.json").write_text(json.dumps(summary))
@@ -527,7 +533,9 @@ def test_damaged_run_folders_name_the_file_and_keep_the_old_report(
     with pytest.raises(ReportError, match=named.replace(".", r"\.")):
         write_report(folder)
     assert (folder / REPORT).read_text() == "the old report"
-    assert sorted(p.name for p in folder.iterdir() if p.name.startswith(".")) == []
+    # No temporary left behind (the run's own manifest is not one).
+    hidden = [p.name for p in folder.iterdir() if p.name.startswith(".")]
+    assert [h for h in hidden if h != ".gvsearch-manifest.json"] == []
 
 
 def test_damaged_geo_and_comparison_folders_name_the_file(hsds_run, comparison, tmp_path):
