@@ -27,6 +27,7 @@ from .core import (
     search,
     voronoi_pass,
 )
+from .decentralized import Agent
 from .results import SearchResult
 from .runs import run
 from .scenarios import Scenario, ScenarioError, load_scenario
@@ -51,6 +52,7 @@ __version__ = "0.2.0"
 __all__ = [
     "HCDS",
     "HSDS",
+    "Agent",
     "Box",
     "ConstantSpeed",
     "ControlLaw",

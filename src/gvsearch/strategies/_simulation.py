@@ -59,6 +59,10 @@ def simulate(
     save_phi: SavePhi = "searches",
     backend: str = "numba",
     progress: Callable[[Progress], None] | None = None,
+    execution: str = "central",
+    comm_range: float = float("inf"),
+    message_loss: float = 0.0,
+    delay_steps: int = 0,
 ) -> SearchResult:
     """Simulate a heterogeneous multi-agent search.
 
@@ -76,6 +80,11 @@ def simulate(
         The fields of :class:`SimulationOptions` (``control=None``: ``Proportional(0.5)``).
     progress : callable, optional
         Called with a :class:`Progress` after every time instant.
+    execution : {"central", "decentralized"}, default "central"
+        ``"decentralized"``: every agent computes its own cell from the messages of
+        the agents within ``comm_range``, through a message bus that loses each
+        delivery with probability ``message_loss`` and delays it by ``delay_steps``
+        instants (:mod:`gvsearch.decentralized`; ``progress`` is not called).
 
     Returns
     -------
@@ -102,6 +111,20 @@ def simulate(
         backend=backend,
         **({} if control is None else {"control": control}),
     )
+    if execution != "central":
+        from ..decentralized._simulation import run_execution
+
+        return run_execution(
+            execution,
+            space,
+            positions,
+            sensors,
+            phi0,
+            options,
+            comm_range,
+            message_loss,
+            delay_steps,
+        )
     return Simulation(space, positions, sensors, phi0, options=options).run(progress=progress)
 
 
