@@ -364,3 +364,52 @@ def main() -> None:
 
 if __name__ == "__main__":
     main()
+
+
+@app.command()
+def ros2(
+    scenario: Annotated[Path, typer.Argument(help="Scenario TOML file.")],
+    robots: Annotated[
+        str | None,
+        typer.Option(help="Comma-separated robot indices to run here (default: all)."),
+    ] = None,
+    external: Annotated[
+        bool,
+        typer.Option(help="Publish cmd_vel and read measured_pose instead of simulating."),
+    ] = False,
+    state_dir: Annotated[
+        Path, typer.Option(help="Where nodes save their state; a restart resumes from it.")
+    ] = Path("ros_state"),
+    timeout: Annotated[
+        float, typer.Option(help="Seconds of silence after which a peer counts as gone.", min=0)
+    ] = 3.0,
+    max_time: Annotated[
+        float | None, typer.Option(help="Override the scenario's max_time.", min=0)
+    ] = None,
+) -> None:
+    """Run robots of SCENARIO as ROS 2 nodes, one per robot, namespaced /robot_<i>/.
+
+    Each publishes pose (PoseStamped), path (nav_msgs/Path), state and search events
+    and listens to its peers'. Needs the ros extra: pip install "gvsearch[ros]".
+    """
+    from ..ros import NodeConfig, RosUnavailable, run_robots
+
+    try:
+        sc = load_scenario(scenario)
+    except ScenarioError as exc:
+        _fail(f"{scenario}:\n{exc}", code=2)
+    n = len(sc.agent_list())
+    try:
+        chosen = list(range(n)) if robots is None else [int(r) for r in robots.split(",")]
+    except ValueError:
+        _fail(f"--robots must be comma-separated integers, got {robots!r}", code=2)
+    bad = [r for r in chosen if not 0 <= r < n]
+    if bad:
+        _fail(f"--robots {bad} are not robots of {scenario} (0..{n - 1})", code=2)
+    config = NodeConfig(state_dir=state_dir, timeout=timeout, external=external, max_time=max_time)
+    try:
+        tracks = run_robots(sc, chosen, config)
+    except RosUnavailable as exc:
+        _fail(str(exc))
+    for i, tr in sorted(tracks.items()):
+        err.print(f"robot {i}: {len(tr.times)} instants, last t = {tr.times[-1]}", highlight=False)

@@ -125,6 +125,7 @@ class Agent:
         self.known: dict[int, State] = {}
         self.votes: dict[int, Vote] = {}
         self.seen: set[tuple[str, int, int]] = set()
+        self.absent: set[int] = set()
         self.last_search = -1
         self.steps_since_search = 0
         self.done = False
@@ -152,6 +153,7 @@ class Agent:
         if message.key in self.seen or message.sender == self.index:
             return []
         if isinstance(message, State):
+            self.absent.discard(message.sender)
             old = self.known.get(message.sender)
             if old is None or old.time <= message.time:
                 self.known[message.sender] = message
@@ -166,16 +168,21 @@ class Agent:
         return [message]
 
     def forget(self, sender: int) -> None:
-        """Drop what it knows of ``sender`` (a node that timed out)."""
+        """Drop what it knows of ``sender`` (a node that timed out) until it is heard again.
+
+        Its cell goes to the others (they no longer count it as a neighbour) and HSDS
+        stops waiting for its vote.
+        """
         self.known.pop(sender, None)
         self.votes.pop(sender, None)
+        self.absent.add(sender)
 
     def team(self, time: int) -> list[State]:
         """Itself and the neighbours whose states are fresh enough, by index."""
         fresh = [
             s
             for j, s in self.known.items()
-            if time - s.time <= self.stale_after and j != self.index
+            if 0 <= time - s.time <= self.stale_after and j != self.index
         ]
         return sorted([self.state(time), *fresh], key=lambda s: s.sender)
 
@@ -249,7 +256,7 @@ class Agent:
             return True
         if not self.vote(time).converged:
             return False
-        others = [j for j in range(self.n_agents) if j != self.index]
+        others = [j for j in range(self.n_agents) if j != self.index and j not in self.absent]
         return all(
             j in self.votes and self.votes[j].converged and self.votes[j].time > self.last_search
             for j in others
@@ -328,6 +335,8 @@ def apply_search(
     The update is the pass's own (one agent, over the searcher's window), so every copy
     gets the node function values the searcher used, bit for bit.
     """
+    if not event.cell.any():
+        return
     win = Window(domain, event.start, event.stop)
     rho = np.ascontiguousarray(phi[win.slices])
     team = Team([event.sensor])
