@@ -386,6 +386,9 @@ def ros2(
     max_time: Annotated[
         float | None, typer.Option(help="Override the scenario's max_time.", min=0)
     ] = None,
+    period: Annotated[
+        float, typer.Option(help="Wall-clock seconds each time instant lasts at least.", min=0)
+    ] = 0.0,
 ) -> None:
     """Run robots of SCENARIO as ROS 2 nodes, one per robot, namespaced /robot_<i>/.
 
@@ -406,7 +409,9 @@ def ros2(
     bad = [r for r in chosen if not 0 <= r < n]
     if bad:
         _fail(f"--robots {bad} are not robots of {scenario} (0..{n - 1})", code=2)
-    config = NodeConfig(state_dir=state_dir, timeout=timeout, external=external, max_time=max_time)
+    config = NodeConfig(
+        state_dir=state_dir, timeout=timeout, external=external, max_time=max_time, period=period
+    )
     try:
         tracks = run_robots(sc, chosen, config)
     except RosUnavailable as exc:

@@ -16,7 +16,9 @@ from ._simulation import (
     DecentralizedRun,
     DecentralizedSimulation,
     comm_ranges,
+    communication_from_dict,
     simulate_decentralized,
+    simulate_scenario,
     sufficient_comm_range,
 )
 from ._window import Window, WindowGrid, candidate_window
@@ -36,8 +38,10 @@ __all__ = [
     "apply_search",
     "candidate_window",
     "comm_ranges",
+    "communication_from_dict",
     "local_pass",
     "own_control",
     "simulate_decentralized",
+    "simulate_scenario",
     "sufficient_comm_range",
 ]

@@ -23,6 +23,7 @@ import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -40,13 +41,18 @@ from ..strategies._strategy import HCDS, HSDS
 from ._agent import Agent, apply_search, local_pass
 from ._bus import MessageBus, SearchEvent
 
+if TYPE_CHECKING:
+    from ..scenarios._scenario import Scenario
+
 __all__ = [
     "CommRanges",
     "Communication",
     "DecentralizedRun",
     "DecentralizedSimulation",
     "comm_ranges",
+    "communication_from_dict",
     "simulate_decentralized",
+    "simulate_scenario",
     "sufficient_comm_range",
 ]
 
@@ -521,4 +527,58 @@ def run_execution(
     comm = Communication(comm_range=comm_range, message_loss=message_loss, delay_steps=delay_steps)
     return simulate_decentralized(
         space, positions, sensors, phi0, options=options, communication=comm
+    ).result
+
+
+def communication_from_dict(execution: dict[str, Any]) -> Communication:
+    """A :class:`Communication` from an ``execution`` table (``mode = "decentralized"``).
+
+    Raises
+    ------
+    ValueError
+        Naming ``execution.KEY`` and the value, for an unknown key or a bad value.
+    """
+    if not isinstance(execution, dict):
+        raise ValueError(f"execution must be a table, got {execution!r}")
+    data = dict(execution)
+    mode = data.pop("mode", "decentralized")
+    if mode != "decentralized":
+        raise ValueError(f"execution.mode must be 'decentralized', got {mode!r}")
+    known = {f.name for f in dataclasses.fields(Communication)}
+    for key in data:
+        if key not in known:
+            raise ValueError(
+                f"execution.{key} is not a key; the keys are mode, {', '.join(known)}"
+            )
+    try:
+        return Communication(**data)
+    except ValueError as exc:
+        raise ValueError(f"execution.{exc}") from None
+
+
+def simulate_scenario(
+    scenario: Scenario, execution: dict[str, Any], **overrides: Any
+) -> SearchResult:
+    """Run a scenario decentralized, as its ``execution`` table says.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    execution : dict
+        ``mode = "decentralized"`` and the fields of :class:`Communication`.
+    **overrides
+        Fields of :class:`~gvsearch.SimulationOptions` to replace (``save_phi="none"``).
+
+    Returns
+    -------
+    SearchResult
+    """
+    comm = communication_from_dict(execution)
+    return simulate_decentralized(
+        scenario.grid(),
+        scenario.positions(),
+        scenario.sensors(),
+        scenario.initial_density(),
+        options=scenario.options(**overrides),
+        communication=comm,
     ).result

@@ -57,6 +57,8 @@ class NodeConfig:
         Override the scenario's ``max_time``.
     resend : float, default 0.2
         Seconds between re-publications while waiting at a barrier.
+    period : float, default 0.0
+        Wall-clock seconds an instant lasts at least (0: as fast as the peers allow).
     startup : float, default 30.0
         Seconds to wait at the first instant for peers never heard yet (processes
         start at different times).
@@ -67,6 +69,7 @@ class NodeConfig:
     external: bool = False
     max_time: float | None = None
     resend: float = 0.2
+    period: float = 0.0
     startup: float = 30.0
 
 
@@ -114,6 +117,9 @@ class RobotNode:
         resumed = self.state_file.exists()
         if resumed:
             self._load()
+        # Load (or compile) the pass before joining, so that peers never time out on a
+        # node busy with its first pass.
+        self.agent.compute(self.t, search=False)
         self.node = ros.rclpy.create_node(f"gvsearch_robot_{index}", namespace=f"/robot_{index}")
         qos = ros.QoSProfile(depth=200, reliability=ros.ReliabilityPolicy.RELIABLE)
         self.pub_pose = self.node.create_publisher(ros.PoseStamped, "pose", qos)
@@ -210,8 +216,11 @@ class RobotNode:
         a = self.agent
         n_max = self.options.n_steps_max
         while True:
+            began = _time.monotonic()
             self._instant()
             self._save()
+            while _time.monotonic() - began < self.config.period:
+                self.executor.spin_once(timeout_sec=0.02)
             if a.done or self.t >= n_max:
                 break
             self._move()

@@ -19,6 +19,8 @@ METRICS = (
     "mean_path_length",
     "max_path_length",
     "n_inactive",
+    "pos_final",
+    "t90",
     "wall_time",
 )
 

@@ -41,6 +41,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, PositiveInt, ValidationError
 
 from .._io import atomic_text, atomic_write
+from ..decentralized import communication_from_dict
 from ..scenarios._scenario import (
     ScenarioError,
     format_validation_error,
@@ -82,6 +83,8 @@ class SweepRun:
     seed: int
     scenario: dict[str, Any] = field(repr=False)
     base_dir: str = field(repr=False, default=".")
+    #: The base's ``execution`` table (``gvsearch.decentralized.simulate_scenario``).
+    execution: dict[str, Any] | None = None
 
 
 # ---------------------------------------------------------------------- building runs
@@ -184,19 +187,25 @@ def build_runs(base: dict[str, Any], table: _SweepTable, base_dir: Path) -> list
             ):
                 data["density"]["seed"] = density_seed
             label = ", ".join(f"{k} = {v!r}" for k, v in params.items()) or "the base"
+            # Not a scenario key: how the scenario executes (decentralized agents).
+            execution = data.pop("execution", None)
             try:
+                if execution is not None:
+                    communication_from_dict(execution)
                 sc = from_dict(data, base_dir=base_dir)
                 resolved = sc.resolved().model_dump(mode="json")
-            except ScenarioError as exc:
+            except ValueError as exc:  # ScenarioError included
                 raise SweepError(f"with {label}: {exc}") from None
+            keyed = resolved if execution is None else {**resolved, "execution": execution}
             runs.append(
                 SweepRun(
-                    run_id=_run_id(resolved),
+                    run_id=_run_id(keyed),
                     params=params,
                     replicate=r,
                     seed=agent_seed,
                     scenario=resolved,
                     base_dir=str(base_dir),
+                    execution=execution,
                 )
             )
     return runs
@@ -219,8 +228,15 @@ def execute(run: SweepRun) -> dict[str, Any]:
         from ..runs._runner import run as run_scenario
 
         sc = from_dict(run.scenario, base_dir=run.base_dir)
-        res = run_scenario(sc, save_phi="none")
+        if run.execution is None:
+            res = run_scenario(sc, save_phi="none")
+        else:
+            from ..decentralized import simulate_scenario
+
+            res = simulate_scenario(sc, run.execution, save_phi="none")
         s = res.summary()
+        pos = 1.0 - res.mean_uncertainty / res.mean_uncertainty[0]
+        hit = np.flatnonzero(pos >= 0.9)
         path = np.asarray(s["path_length"])
         row |= {
             "status": "ok",
@@ -235,6 +251,8 @@ def execute(run: SweepRun) -> dict[str, Any]:
             "mean_path_length": float(path.mean()),
             "max_path_length": float(path.max()),
             "n_inactive": s["n_inactive"],
+            "pos_final": float(pos[-1]),
+            "t90": float(res.time[hit[0]]) if hit.size else math.nan,
         }
     except Exception as exc:
         row |= {"status": "failed", "error": f"{type(exc).__name__}: {exc}"}

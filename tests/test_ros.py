@@ -1,0 +1,111 @@
+"""ROS 2 nodes on loopback: the same trajectories as in process, and surviving a crash."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rclpy", reason="the ros extra (pip install '.[ros]') is not installed")
+
+import gvsearch as gv
+from gvsearch.decentralized import simulate_decentralized
+
+ROOT = Path(__file__).resolve().parents[1]
+CASE1 = ROOT / "examples" / "paper_case1_hcds.toml"
+
+
+def _env():
+    env = dict(os.environ)
+    # Loopback only, and a domain of our own so that concurrent test runs never meet.
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["ROS_LOCALHOST_ONLY"] = "1"
+    env["ROS_DOMAIN_ID"] = str(1 + os.getpid() % 200)
+    return env
+
+
+def _node(scenario, i, state_dir, *extra):
+    cmd = [sys.executable, "-m", "gvsearch", "ros2", str(scenario), "--robots", str(i)]
+    cmd += ["--state-dir", str(state_dir), *extra]
+    return subprocess.Popen(cmd, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+
+
+def _wait(procs, timeout=240):
+    outs = []
+    for p in procs:
+        out, _ = p.communicate(timeout=timeout)
+        outs.append(out.decode(errors="replace"))
+        assert p.returncode == 0, outs[-1]
+    return outs
+
+
+def _track(state_dir, i):
+    return json.loads((state_dir / f"robot_{i}.json").read_text())
+
+
+def _instant(state_dir, i):
+    f = state_dir / f"robot_{i}.npz"
+    if not f.exists():
+        return -1
+    with np.load(f) as data:
+        return json.loads(str(data["meta"]))["t"]
+
+
+def test_case1_one_process_per_robot_equals_the_in_process_run(tmp_path):
+    sc = gv.load_scenario(CASE1)
+    procs = [_node(CASE1, i, tmp_path, "--max-time", "6", "--timeout", "30") for i in range(4)]
+    _wait(procs)
+    ref = simulate_decentralized(
+        sc.grid(),
+        sc.positions(),
+        sc.sensors(),
+        sc.initial_density(),
+        options=sc.options(max_time=6),
+    ).result
+    for i in range(4):
+        tr = _track(tmp_path, i)
+        assert tr["times"] == list(range(7))
+        np.testing.assert_array_equal(np.array(tr["positions"]), ref.positions[:, i])
+
+
+def test_a_killed_node_is_absorbed_and_rejoins_from_its_saved_state(tmp_path):
+    scenario = tmp_path / "case1.toml"
+    text = CASE1.read_text().replace("cells = [200, 200]", "cells = [50, 50]")
+    text = 'backend = "numpy"\n' + text.replace("target = 0.05", "target = 0.0")
+    scenario.write_text(text)
+    n_cells = 50 * 50
+    args = ("--max-time", "80", "--timeout", "3", "--period", "0.3")
+    state = tmp_path / "state"
+    procs = [_node(scenario, i, state, *args) for i in range(4)]
+    deadline = time.monotonic() + 120
+    while _instant(state, 3) < 3:
+        assert time.monotonic() < deadline, "robot 3 never reached instant 3"
+        time.sleep(0.05)
+    procs[3].send_signal(signal.SIGKILL)
+    procs[3].wait()
+    killed_at = _instant(state, 3)
+    while _instant(state, 0) < killed_at + 12:
+        assert time.monotonic() < deadline, "the others stopped after robot 3 died"
+        time.sleep(0.05)
+    restarted = _node(scenario, 3, state, *args)
+    _wait([*procs[:3], restarted])
+    tracks = [_track(state, i) for i in range(4)]
+    for tr in tracks[:3]:
+        assert tr["times"][-1] == 80
+    sizes = np.array([tr["cell_sizes"] for tr in tracks[:3]])
+    without = [k for k, nb in enumerate(tracks[0]["neighbors"]) if 3 not in nb and k > killed_at]
+    assert without, "robot 3 was never dropped"
+    # Before the crash robot 3 owns cells; once dropped, the others share all of them.
+    assert sizes[:, killed_at - 1].sum() < n_cells
+    assert all(sizes[:, k].sum() == n_cells for k in without)
+    # It came back: resumed from its file, and counted as a neighbour again.
+    mine = tracks[3]
+    assert mine["resumed_at"] and mine["resumed_at"][0] > killed_at
+    assert mine["times"][-1] == 80
+    back = [k for k, nb in enumerate(tracks[0]["neighbors"]) if 3 in nb and k > without[-1]]
+    assert back
