@@ -199,9 +199,7 @@ def test_windows_are_about_the_cells_not_the_grid():
     grid = gv.Grid.square(40.0, 256)
     team = [gv.GaussianSensor(0.8, a) for a in rng.uniform(0.4, 0.6, 40)]
     pos = random_positions(rng, grid, 40)
-    total = sum(
-        candidate_window(Box(grid), i, pos, team, True).grid.n_cells for i in range(40)
-    )
+    total = sum(candidate_window(Box(grid), i, pos, team, True).grid.n_cells for i in range(40))
     assert grid.n_cells <= total < 5 * grid.n_cells
 
 

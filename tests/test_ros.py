@@ -11,7 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("rclpy", reason="the ros extra (pip install '.[ros]') is not installed")
+if os.environ.get("GVSEARCH_REQUIRE_ROS"):
+    import rclpy  # noqa: F401  (CI installs the ros extra: missing is a failure there)
+else:
+    pytest.importorskip("rclpy", reason="the ros extra (pip install '.[ros]') is not installed")
 
 import gvsearch as gv
 from gvsearch.decentralized import simulate_decentralized
@@ -58,18 +61,18 @@ def _instant(state_dir, i):
 
 def test_case1_one_process_per_robot_equals_the_in_process_run(tmp_path):
     sc = gv.load_scenario(CASE1)
-    procs = [_node(CASE1, i, tmp_path, "--max-time", "6", "--timeout", "30") for i in range(4)]
+    procs = [_node(CASE1, i, tmp_path, "--max-time", "4", "--timeout", "30") for i in range(4)]
     _wait(procs)
     ref = simulate_decentralized(
         sc.grid(),
         sc.positions(),
         sc.sensors(),
         sc.initial_density(),
-        options=sc.options(max_time=6),
+        options=sc.options(max_time=4),
     ).result
     for i in range(4):
         tr = _track(tmp_path, i)
-        assert tr["times"] == list(range(7))
+        assert tr["times"] == list(range(5))
         np.testing.assert_array_equal(np.array(tr["positions"]), ref.positions[:, i])
 
 

@@ -219,6 +219,7 @@ class Agent:
             )
             return None
         win, rho, res = local
+        assert rho is not None  # the agent always passes its density copy
         own = res.partition.labels == me
         self.cell = own
         self.centroid = res.centroids[me].copy()
@@ -328,18 +329,24 @@ def local_pass(
 
 
 def apply_search(
-    domain: Domain, phi: NDArray[np.float64], event: SearchEvent, *, backend: str
+    domain: Domain, phi: NDArray[np.float64], event: SearchEvent, *, backend: str = "numpy"
 ) -> None:
     """Apply ``event`` to the density ``phi`` in place: the searcher's update on its cell.
 
-    The update is the pass's own (one agent, over the searcher's window), so every copy
-    gets the node function values the searcher used, bit for bit.
+    ``phi <- phi - phi f`` on the event's cells, with ``f`` the searcher's node function
+    at the distances the passes compute (same cell centres, same order of operations),
+    so the cost is the cell's size, not its window's. ``backend`` is accepted for
+    symmetry with the passes; the update is plain numpy.
     """
     if not event.cell.any():
         return
     win = Window(domain, event.start, event.stop)
-    rho = np.ascontiguousarray(phi[win.slices])
-    team = Team([event.sensor])
-    res = evaluate(win, event.position[None], team, rho, search=True, backend=backend)
+    idx = np.nonzero(event.cell)
+    r2 = np.zeros(idx[0].size)
+    for k, (ax, i) in enumerate(zip(win.grid.axes, idx)):
+        dk = ax[i] - event.position[k]
+        r2 += dk * dk
+    f = np.asarray(event.sensor.node(r2), dtype=np.float64)
     view = phi[win.slices]
-    view[event.cell] = res.phi[event.cell]
+    rho = view[idx]
+    view[idx] = rho - rho * f

@@ -169,6 +169,7 @@ class DecentralizedSimulation:
                 f"phi0 values must lie in [0, 1], got range [{phi.min():g}, {phi.max():g}]"
             )
         opts.control.check(pos.shape[0])
+        self.searches_on_arrival = opts.strategy.searches_on_arrival
         self.domain = domain
         self.grid = domain.grid
         self.options = opts
@@ -244,13 +245,13 @@ class DecentralizedSimulation:
         self._exchange()
         active = [a for a in self.agents if not a.done]
         searched: list[Agent] = []
-        if self.options.strategy.searches_on_arrival and t > 0:
+        if self.searches_on_arrival and t > 0:
             self._search(active)
             searched = active
         else:
             for a in active:
                 a.compute(t, search=False)
-            if not self.options.strategy.searches_on_arrival:
+            if not self.searches_on_arrival:
                 for a in active:
                     self.bus.send(a.index, a.vote(t))  # type: ignore[arg-type]
                 self._exchange()
@@ -293,7 +294,12 @@ class DecentralizedSimulation:
 
     def _reached_cells(self) -> NDArray[np.bool_]:
         # Cells of the search space some sensor reaches from where the agents are now.
-        labels = partition(self.domain, self.positions(), self.sensors).labels
+        labels = partition(
+            self.domain,
+            self.positions(),
+            self.sensors,
+            backend=self.options.backend,  # type: ignore[arg-type]
+        ).labels
         return labels >= 0
 
     def step(self) -> None:

@@ -136,8 +136,6 @@ def candidate_window(
     """
     grid = domain.grid
     t = TILE[grid.ndim]
-    near2: NDArray[np.float64] | float = 0.0
-    far2: NDArray[np.float64] | float = 0.0
     n_tiles = [-(-n // t) for n in grid.shape]
     lows, highs = [], []
     for ax, n in zip(grid.axes, grid.shape):

@@ -253,7 +253,9 @@ class RobotNode:
         self._publish(a.state(t))
         self._publish_pose()
         self._barrier("state")
-        hcds = self.options.strategy.searches_on_arrival
+        strategy = self.options.strategy
+        assert not isinstance(strategy, str)  # SimulationOptions resolves names
+        hcds = strategy.searches_on_arrival
         event = None
         if hcds and t > 0 and not a.done:
             event = a.compute(t, search=True)
