@@ -1,6 +1,7 @@
 """Decentralized agents against the central pass: equal when communication suffices."""
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,6 +20,7 @@ from gvsearch.decentralized import (
 from gvsearch.space import Box
 
 TOL = 1e-9
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def _case(seed, ndim, *, radius):
@@ -221,3 +223,57 @@ def test_bad_options_name_the_value():
     with pytest.raises(ValueError, match="delay_steps must be a non-negative integer"):
         Communication(delay_steps=1.5)
     assert math.isinf(Communication().comm_range)
+
+
+def test_messages_round_trip_through_json_bit_for_bit():
+    from gvsearch.decentralized import SearchEvent, State, Vote
+    from gvsearch.ros import decode, encode
+
+    rng = np.random.default_rng(1)
+    s = gv.GaussianSensor(0.1 + 0.8 * rng.random(), rng.random(), 1.0 + rng.random())
+    p = rng.random(3) * 1e3
+    cell = rng.random((5, 7, 3)) < 0.5
+    for msg in (
+        State(3, 17, p, s, True, False),
+        Vote(2, 5, True),
+        SearchEvent(1, 9, p, s, (2, 3, 0), (7, 10, 3), cell),
+    ):
+        back = decode(encode(msg))
+        assert type(back) is type(msg) and back.key == msg.key
+        if not isinstance(msg, Vote):
+            assert back.sensor == msg.sensor
+            np.testing.assert_array_equal(back.position, msg.position)
+    np.testing.assert_array_equal(back.cell, cell)
+    with pytest.raises(ValueError, match="not a gvsearch message"):
+        decode('{"kind": "nope", "sender": 0, "time": 0}')
+
+
+def test_a_sweep_runs_decentralized_from_an_execution_table(tmp_path):
+    from gvsearch.studies._sweep import execute, load_sweep
+
+    base = (ROOT / "examples" / "sweeps" / "comm_range.toml").read_text()
+    (tmp_path / "s.toml").write_text(
+        base.replace("cells = [40, 40]", "cells = [20, 20]")
+        .replace("max_time = 20", "max_time = 3")
+        .replace('"execution.message_loss" = [0.0, 0.3, 0.6]', '"execution.message_loss" = [0.0]')
+        .replace("replicates = 3", "replicates = 1")
+    )
+    runs = load_sweep(tmp_path / "s.toml")
+    assert len({r.run_id for r in runs}) == len(runs) == 4
+    rows = [execute(r) for r in runs if r.params["execution.comm_range"] in (0.5, math.inf)]
+    assert all(r["status"] == "ok" for r in rows), rows
+    assert rows[0]["pos_final"] != rows[1]["pos_final"]
+    (tmp_path / "bad.toml").write_text(base.replace("message_loss = 0.0 }", "los = 0.1 }"))
+    with pytest.raises(gv.SweepError, match=r"execution\.los is not a key"):
+        load_sweep(tmp_path / "bad.toml")
+
+
+def test_ros2_command_checks_its_robots_before_starting(tmp_path):
+    from typer.testing import CliRunner
+
+    from gvsearch.cli import app
+
+    case1 = ROOT / "examples" / "paper_case1_hcds.toml"
+    res = CliRunner().invoke(app, ["ros2", str(case1), "--robots", "0,7"])
+    assert res.exit_code == 2
+    assert "--robots [7] are not robots" in res.output

@@ -18,6 +18,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
+import matplotlib.ticker
 import numpy as np
 import pandas as pd
 
@@ -42,13 +43,18 @@ def main(folder: str, out: str) -> None:
             ax.errorbar(xs[order], mean, yerr=std, marker="o", capsize=3, label=f"loss {p:g}")
         ax.axhline(central[metric].mean(), color="k", ls="--", lw=1, label="central")
         ax.set_xscale("log")
+        ax.xaxis.set_minor_locator(matplotlib.ticker.NullLocator())
         ticks = [*finite, x_inf]
         ax.set_xticks(ticks, [f"{t:g}" for t in finite] + ["∞"])
         ax.set_xlabel("communication range")
         ax.set_ylabel(label)
     axes[0].legend(fontsize=8)
     n = runs.groupby([rng, loss]).size().min()
-    fig.suptitle(f"Decentralized HCDS, 6 random agents, {n} replicates per point")
+    horizon = runs["time_steps"].max()
+    fig.suptitle(
+        f"Decentralized HCDS, 6 random agents, horizon {horizon}, {n} replicates per point "
+        "(mean ± std; t90 over the runs that reach it)"
+    )
     fig.savefig(out, dpi=120)
 
 
