@@ -1,6 +1,6 @@
 """Per-agent cost of decentralized execution against one central pass (run by hand).
 
-    python benchmarks/decentralized.py [--agents 100] [--cells 1024] [--repeat 3]
+    python benchmarks/decentralized.py [--agents 100] [--cells 1024] [--repeat 3] [--threads 1]
 
 N agents with Gaussian sensors on a square grid. The central pass is one fused pass
 with search over the whole grid; an agent's step is its own pass with search over the
@@ -19,6 +19,7 @@ import time
 import numpy as np
 
 import gvsearch as gv
+from gvsearch.core import config
 from gvsearch.decentralized import SearchEvent, apply_search, comm_ranges, local_pass
 from gvsearch.space import Box
 
@@ -38,7 +39,10 @@ def main() -> None:
     ap.add_argument("--cells", type=int, default=1024)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--backend", default="numba", choices=["numba", "numpy"])
+    ap.add_argument("--threads", type=int, default=None, help="numba threads (default: all)")
     args = ap.parse_args()
+    if args.threads is not None:
+        config.NUM_THREADS = args.threads
     rng = np.random.default_rng(2026)
     n = args.agents
     grid = gv.Grid.square(100.0, args.cells)
@@ -87,7 +91,8 @@ def main() -> None:
         lambda: [apply_search(domain, copy, e, backend=args.backend) for e in events], 1
     )
     total = sum(per_agent)
-    print(f"{n} agents on {args.cells}^2 cells, backend {args.backend}")
+    threads = "all" if args.threads is None else args.threads
+    print(f"{n} agents on {args.cells}^2 cells, backend {args.backend}, threads {threads}")
     print(f"range each agent needs for its exact cell: {reach:.2f} (area side 100)")
     print(f"central pass with search:               {central * 1e3:9.2f} ms")
     print(

@@ -112,3 +112,51 @@ def test_a_killed_node_is_absorbed_and_rejoins_from_its_saved_state(tmp_path):
     assert mine["times"][-1] == 80
     back = [k for k, nb in enumerate(tracks[0]["neighbors"]) if 3 in nb and k > without[-1]]
     assert back
+
+
+def test_external_mode_drives_a_vehicle_through_cmd_vel(tmp_path, monkeypatch):
+    import rclpy
+    from geometry_msgs.msg import PoseStamped, Twist
+    from rclpy.executors import SingleThreadedExecutor
+
+    scenario = tmp_path / "one.toml"
+    text = CASE1.read_text().replace("cells = [200, 200]", "cells = [40, 40]")
+    first = text.index("[[agents]]")
+    rest = text.index("[[agents]]", first + 1)
+    strategy = text.index("[strategy]")
+    scenario.write_text(text[:rest] + text[strategy:])
+    for key, value in _env().items():
+        if key.startswith("ROS_"):
+            monkeypatch.setenv(key, value)  # the fake vehicle in this process, too
+    proc = _node(scenario, 0, tmp_path, "--external", "--max-time", "3")
+    rclpy.init()
+    try:
+        vehicle = rclpy.create_node("fake_vehicle")
+        pub = vehicle.create_publisher(PoseStamped, "/robot_0/measured_pose", 10)
+        state = {"p": np.array([1.0, 1.0]), "cmds": []}
+
+        def on_cmd(msg):
+            # A vehicle that does half of what it is told: the node must use its pose.
+            u = np.array([msg.linear.x, msg.linear.y])
+            state["cmds"].append(u)
+            state["p"] = state["p"] + 0.5 * u
+
+        vehicle.create_subscription(Twist, "/robot_0/cmd_vel", on_cmd, 10)
+        ex = SingleThreadedExecutor()
+        ex.add_node(vehicle)
+        deadline = time.monotonic() + 120
+        while proc.poll() is None and time.monotonic() < deadline:
+            ex.spin_once(timeout_sec=0.05)
+            pose = PoseStamped()
+            pose.pose.position.x, pose.pose.position.y = (float(v) for v in state["p"])
+            pub.publish(pose)
+        vehicle.destroy_node()
+    finally:
+        rclpy.try_shutdown()
+    _wait([proc])
+    track = _track(tmp_path, 0)
+    assert len(state["cmds"]) == 3
+    moved = np.array(track["positions"])
+    # Each instant's position is the vehicle's reported pose, not the commanded one.
+    expect = np.cumsum([[1.0, 1.0], *(0.5 * u for u in state["cmds"])], axis=0)
+    np.testing.assert_allclose(moved, expect, atol=1e-12)

@@ -111,7 +111,7 @@ class RobotNode:
         self.last_heard: dict[int, float] = {}
         self.latest_time: dict[int, int] = {}
         self.got: dict[tuple[str, int], set[int]] = {}
-        self.outbox: dict[int, list[str]] = {}
+        self.outbox: dict[int, list[tuple[bool, str]]] = {}
         self.measured: np.ndarray | None = None
         self.state_file = config.state_dir / f"robot_{index}.npz"
         resumed = self.state_file.exists()
@@ -162,15 +162,14 @@ class RobotNode:
         self.measured = np.array([p.x, p.y, p.z][: self.grid.ndim])
 
     def _publish(self, message: State | SearchEvent | Vote) -> None:
-        text = encode(message)
-        self.outbox.setdefault(message.time, []).append(text)
-        self._send(text)
+        item = (isinstance(message, SearchEvent), encode(message))
+        self.outbox.setdefault(message.time, []).append(item)
+        self._send(*item)
 
-    def _send(self, text: str) -> None:
+    def _send(self, search: bool, text: str) -> None:
         out = self.ros.String()
         out.data = text
-        kind = "search" if '"kind": "search"' in text else "state"
-        (self.pub_search if kind == "search" else self.pub_state).publish(out)
+        (self.pub_search if search else self.pub_state).publish(out)
 
     def _alive(self) -> list[int]:
         now = _time.monotonic()
@@ -206,8 +205,8 @@ class RobotNode:
             if now - last_send >= self.config.resend:
                 last_send = now
                 for t in (self.t - 1, self.t):
-                    for text in self.outbox.get(t, []):
-                        self._send(text)
+                    for item in self.outbox.get(t, []):
+                        self._send(*item)
 
     # ------------------------------------------------------------------ the loop
 
