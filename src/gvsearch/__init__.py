@@ -31,7 +31,7 @@ from .decentralized import Agent
 from .results import SearchResult
 from .runs import run
 from .scenarios import Scenario, ScenarioError, load_scenario
-from .space import Box, Domain, Grid
+from .space import Area, AreaError, Box, Domain, Grid
 from .strategies import (
     HCDS,
     HSDS,
@@ -53,6 +53,8 @@ __all__ = [
     "HCDS",
     "HSDS",
     "Agent",
+    "Area",
+    "AreaError",
     "Box",
     "ConstantSpeed",
     "ControlLaw",

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 from rich.console import Console
@@ -45,8 +45,8 @@ class ProgressBar:
         self.quiet = quiet
         self.label = label
         self.start = time.monotonic()
-        self.bar = None
-        self.task = None
+        self.bar: Any = None  # a rich Progress, created once the work has taken a second
+        self.task: Any = None
 
     def update(self, completed: float, status: str = "") -> None:
         if self.quiet:
@@ -89,7 +89,9 @@ def run(
     out: Annotated[
         Path | None, typer.Option("--out", "-o", help="Folder to write results into.")
     ] = None,
-    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+    quiet: Annotated[
+        bool, typer.Option("--quiet", "-q", help="No progress bar (the summary line stays).")
+    ] = False,
     overwrite: Annotated[
         bool, typer.Option("--overwrite", help="Replace OUT if it already holds files.")
     ] = False,
@@ -176,26 +178,42 @@ def run(
         if bar is not None:
             bar.close()
     s = result.summary()
-    if not quiet:
-        reached = (
-            f"target {s['target']:g} reached at t = {s['time_to_target']:g} after "
-            f"{s['searches_to_target']} searches"
-            if s["reached_target"]
-            else f"target {s['target']:g} not reached"
-        )
-        err.print(
-            f"{s['strategy'].upper()}: {s['time_steps']} steps, {s['n_searches']} searches, "
-            f"final mean uncertainty {s['final_mean_uncertainty']:.4g}; {reached}. "
-            f"Results in {out}/",
-            highlight=False,
-        )
+    reached = (
+        f"target {s['target']:g} reached at t = {s['time_to_target']:g} after "
+        f"{s['searches_to_target']} searches"
+        if s["reached_target"]
+        else f"target {s['target']:g} not reached"
+    )
+    # The result goes to stdout (even with --quiet); progress and diagnostics to stderr.
+    typer.echo(
+        f"{s['strategy'].upper()}: {s['time_steps']} steps, {s['n_searches']} searches, "
+        f"final mean uncertainty {s['final_mean_uncertainty']:.4g}; {reached}. "
+        f"Results in {out}/"
+    )
 
 
 @app.command()
 def validate(
-    scenario: Annotated[Path, typer.Argument(help="Scenario TOML file.")],
+    scenario: Annotated[Path, typer.Argument(help="Scenario or sweep TOML file.")],
 ) -> None:
-    """Check a scenario file without running it; exits non-zero naming every bad key."""
+    """Check a scenario file, or a sweep file (one with a [sweep] table) and every
+    scenario it builds, without running anything; exits 2 naming every bad key.
+    """
+    from ..scenarios._scenario import read_toml
+
+    try:
+        is_sweep = "sweep" in read_toml(scenario, "scenario", ScenarioError)
+    except ScenarioError as exc:
+        _fail(str(exc), code=2)
+    if is_sweep:
+        from ..studies._sweep import SweepError, load_sweep
+
+        try:
+            runs = load_sweep(scenario)
+        except SweepError as exc:
+            _fail(f"{scenario}:\n{exc}", code=2)
+        typer.echo(f"{scenario}: valid sweep — {len(runs)} runs")
+        return
     try:
         sc = load_scenario(scenario)
     except ScenarioError as exc:
@@ -275,20 +293,29 @@ def reproduce(
     dpi: Annotated[int, typer.Option(help="Resolution of the figures.", min=20)] = 100,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress messages.")] = False,
 ) -> None:
-    """Regenerate the paper's experiments (Sections IV.E and X): partition, trajectory
-    and uncertainty figures, and claims.csv / claims.md checking each claim.
+    """Regenerate the paper's experiments (Sections IV.E, IX and X): partition,
+    trajectory, uncertainty, sensor-range and distance-against-time figures, and
+    claims.csv / claims.md checking each claim and comparing the numbers the paper
+    reports with this run's.
 
-    DIR is replaced as a whole once everything is written. Exits 1 if any claim does
-    not hold.
+    DIR is replaced as a whole once everything is written. Exits 1 if any claim of the
+    paper does not hold (a reported number that differs is listed, with the reason, but
+    is not a failure).
     """
     from ..paper._reproduce import reproduce as run_all
 
     _agg()
     say = None if quiet else lambda m: err.print(f"  {m}")
     claims = run_all(out, cells=cells, dpi=dpi, progress=say)
-    held = sum(c.holds for c in claims)
-    typer.echo(f"{held} of {len(claims)} claims hold; see {out / 'claims.md'}")
-    if held < len(claims):
+    own = [c for c in claims if c.kind != "number"]
+    numbers = [c for c in claims if c.kind == "number"]
+    held = sum(c.holds for c in own)
+    agree = sum(c.holds for c in numbers)
+    typer.echo(
+        f"{held} of {len(own)} claims hold, {agree} of {len(numbers)} of the paper's "
+        f"numbers agree; see {out / 'claims.md'}"
+    )
+    if held < len(own):
         raise typer.Exit(1)
 
 
@@ -355,6 +382,27 @@ def bench(
         typer.echo(f"{key}: {value}")
     typer.echo(TABLE_HEADER)
     run_benchmarks(repeat=repeat, quick=quick, example=startup, report=typer.echo)
+
+
+def _version(value: bool) -> None:
+    if value:
+        from .. import __version__
+
+        typer.echo(f"gvsearch {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _options(
+    version: Annotated[
+        bool,
+        typer.Option(
+            "--version", callback=_version, is_eager=True, help="Print the version and exit."
+        ),
+    ] = False,
+) -> None:
+    """Plan and simulate multi-agent searches with heterogeneous sensors (generalized
+    Voronoi partitions, HSDS and HCDS)."""
 
 
 def main() -> None:

@@ -23,14 +23,13 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..space._domain import Domain, as_domain
 from ..space._grid import Grid
-from ._backends import resolve_backend
+from ._backends import Backend, resolve_backend
 from ._sensors import Sensor, check_sensors
 from ._team import Team, Workspace, check_can_search
 
@@ -46,7 +45,6 @@ __all__ = [
     "voronoi_pass",
 ]
 
-Backend = Literal["numba", "numpy"]
 Space = Grid | Domain
 
 
@@ -159,7 +157,7 @@ class PassResult:
     objective : float
         ``H = sum phi f_best dV`` with the density *before* any search in this pass,
         i.e. the uncertainty that a search at these positions removes.
-    phi : ndarray of shape ``grid.shape``
+    phi : ndarray of shape ``grid.shape``, or None
         The density the centroids were computed with: after the search update when the
         pass searched, otherwise the input density.
     """
@@ -168,7 +166,7 @@ class PassResult:
     mass: NDArray[np.float64]
     centroids: NDArray[np.float64]
     objective: float
-    phi: NDArray[np.float64]
+    phi: NDArray[np.float64] | None
     _first_moment: NDArray[np.float64] = field(repr=False)
 
     @property
@@ -401,4 +399,6 @@ def search(
     ndarray of shape ``grid.shape``
         The new density (the input is not modified).
     """
-    return voronoi_pass(space, positions, sensors, phi, search=True, backend=backend).phi
+    out = voronoi_pass(space, positions, sensors, phi, search=True, backend=backend).phi
+    assert out is not None  # a search pass always returns its density
+    return out

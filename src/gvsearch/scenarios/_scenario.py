@@ -8,9 +8,11 @@ every problem is reported as a :class:`ScenarioError` naming the key path and va
 
 from __future__ import annotations
 
+import difflib
 import math
 import os
 import re
+import reprlib
 import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -28,15 +30,29 @@ from pydantic import (
     PrivateAttr,
     Tag,
     ValidationError,
+    ValidationInfo,
     field_validator,
     model_validator,
 )
 
-from ..core._sensors import GaussianSensor, QuadraticSensor, Sensor
+from ..core._backends import Backend
+from ..core._sensors import MAX_ALPHA, GaussianSensor, QuadraticSensor, Sensor
+from ..space._domain import Domain
 from ..space._grid import Grid
 from ..strategies._control import ConstantSpeed, ControlLaw, Proportional, Saturated
-from ..strategies._options import SimulationOptions
+from ..strategies._options import SavePhi, SimulationOptions
 from ..strategies._simulation import Simulation
+from ._areas import (
+    AreaSpec,
+    RasterDensity,
+    RegionsDensity,
+    RingsDensity,
+    absolute_paths,
+    area_space,
+    check_area_agents,
+    density_field,
+    local_agents,
+)
 
 __all__ = ["Scenario", "ScenarioError", "from_dict", "load_scenario"]
 
@@ -184,8 +200,8 @@ class RandomMixtureDensity(_Model):
         comps = [
             MixtureComponent(
                 mean=(grid.lower + rng.random(grid.ndim) * (grid.upper - grid.lower)).tolist(),
-                sigma=max(float(rng.uniform(*self.sigma)), 1e-6),
-                weight=float(rng.uniform(*self.weight)),
+                sigma=max(float(rng.uniform(self.sigma[0], self.sigma[1])), 1e-6),
+                weight=float(rng.uniform(self.weight[0], self.weight[1])),
             )
             for _ in range(self.components)
         ]
@@ -196,21 +212,47 @@ class RandomMixtureDensity(_Model):
 
 
 Density = Annotated[
-    UniformDensity | MixtureDensity | FileDensity | RandomMixtureDensity,
+    UniformDensity
+    | MixtureDensity
+    | FileDensity
+    | RandomMixtureDensity
+    | RegionsDensity
+    | RingsDensity
+    | RasterDensity,
     Field(discriminator="kind"),
 ]
 
 
 class GaussianSpec(_Model):
-    """``beta = 1 - k exp(-alpha r^2)``, optional range ``radius``."""
+    """``beta = 1 - k exp(-alpha r^2)``, optional range ``radius``; ``half_range`` (the
+    distance where detection falls to k/2) instead of ``alpha``."""
 
     kind: Literal["gaussian"]
     k: Annotated[float, Field(gt=0.0, lt=1.0, allow_inf_nan=False)]
-    alpha: Annotated[float, Field(gt=0.0, le=1e100, allow_inf_nan=False)]
+    alpha: Annotated[float, Field(gt=0.0, le=MAX_ALPHA, allow_inf_nan=False)] | None = None
     radius: PositiveFloat | None = None
+    shifted: bool = False
+    half_range: PositiveFloat | None = None
+
+    @model_validator(mode="after")
+    def _shift_needs_radius(self) -> GaussianSpec:
+        if self.shifted and self.radius is None:
+            raise ValueError("shifted = true needs a radius")
+        return self
+
+    @model_validator(mode="after")
+    def _one_reach(self) -> GaussianSpec:
+        if (self.alpha is None) == (self.half_range is None):
+            raise ValueError("give exactly one of alpha and half_range")
+        return self
 
     def build(self) -> Sensor:
-        return GaussianSensor(self.k, self.alpha, self.radius)
+        if self.half_range is not None:
+            h, r = self.half_range, self.radius
+            return GaussianSensor.from_range(
+                k=self.k, half_range=h, radius=r, shifted=self.shifted
+            )
+        return GaussianSensor(self.k, self.alpha, self.radius, self.shifted)  # type: ignore[arg-type]
 
 
 class QuadraticSpec(_Model):
@@ -227,12 +269,20 @@ SensorSpec = Annotated[GaussianSpec | QuadraticSpec, Field(discriminator="kind")
 
 
 class AgentSpec(_Model):
-    """One agent: where it starts, its sensor, and its own speed limits."""
+    """One agent: where it starts (``position``, or ``lonlat`` in an area), its sensor,
+    and its own speed limits."""
 
-    position: list[Finite]
+    position: list[Finite] | None = None
+    lonlat: Range | None = None
     sensor: SensorSpec
     max_speed: PositiveFloat | None = None
     speed: PositiveFloat | None = None
+
+    @model_validator(mode="after")
+    def _one_place(self) -> AgentSpec:
+        if (self.position is None) == (self.lonlat is None):
+            raise ValueError("give exactly one of position and lonlat")
+        return self
 
 
 class AgentGenerator(_Model):
@@ -316,7 +366,7 @@ class ControlSpec(_Model):
 class OutputSpec(_Model):
     """What ``gvsearch run`` keeps."""
 
-    save_phi: Literal["none", "searches", "all"] = "searches"
+    save_phi: SavePhi = "searches"
     figures: bool = True
 
 
@@ -325,24 +375,31 @@ class Scenario(_Model):
 
     name: str | None = None
     description: str | None = None
-    domain: DomainSpec
+    domain: DomainSpec | None = None
+    area: AreaSpec | None = None
     density: Density = UniformDensity()
     agents: Agents
     strategy: StrategySpec
     control: ControlSpec = ControlSpec()
     output: OutputSpec = OutputSpec()
-    backend: Literal["numba", "numpy"] = "numba"
+    backend: Backend = "numba"
     _base_dir: Path = PrivateAttr(default_factory=Path.cwd)
     # load_scenario builds the density to validate it; keep it for the run.
     _density: NDArray[np.float64] | None = PrivateAttr(default=None)
+    # The Box of [domain] or the Area of [area], built once (an area reads its file).
+    _space: Domain | None = PrivateAttr(default=None)
 
     @model_validator(mode="after")
-    def _consistent(self) -> Scenario:
-        grid = self.domain.grid()
+    def _consistent(self, info: ValidationInfo) -> Scenario:
+        if info.context and "base_dir" in info.context:
+            self._base_dir = info.context["base_dir"]
+        grid = self.grid()
         agents = self.agent_list()
         if not agents:
             raise ValueError("agents: at least one agent is needed")
+        check_area_agents(self, agents)
         for i, a in enumerate(agents):
+            assert a.position is not None  # agent_list places lonlat agents
             if len(a.position) != grid.ndim:
                 raise ValueError(
                     f"agents[{i}].position: {a.position} has {len(a.position)} coordinates; "
@@ -356,6 +413,7 @@ class Scenario(_Model):
                 )
         seen: dict[tuple[float, ...], int] = {}
         for i, a in enumerate(agents):
+            assert a.position is not None
             key = tuple(a.position)
             if key in seen:
                 raise ValueError(f"agents[{i}].position: {a.position} repeats agents[{seen[key]}]")
@@ -379,11 +437,17 @@ class Scenario(_Model):
     def agent_list(self) -> list[AgentSpec]:
         """The agents, generated ones drawn from their seed."""
         if isinstance(self.agents, AgentGenerator):
-            return self.agents.expand(self.domain.grid())
-        return list(self.agents)
+            return self.agents.expand(self.grid())
+        return local_agents(self.space(), list(self.agents))
+
+    def space(self) -> Domain:
+        """The search space: the Box of ``[domain]`` or the Area of ``[area]``."""
+        if self._space is None:
+            self._space = area_space(self)
+        return self._space
 
     def grid(self) -> Grid:
-        return self.domain.grid()
+        return self.space().grid
 
     def sensors(self) -> list[Sensor]:
         return [a.sensor.build() for a in self.agent_list()]
@@ -401,9 +465,10 @@ class Scenario(_Model):
         """
         if self._density is None:
             try:
-                field = self.density.field(self.grid(), self._base_dir)
+                field = density_field(self.density, self.space(), self._base_dir)
             except ValueError as exc:
                 key = "density.path" if isinstance(self.density, FileDensity) else "density"
+                key, exc = getattr(exc, "key", key), getattr(exc, "message", exc)
                 raise ScenarioError(f"{key}: {exc}") from None
             field.flags.writeable = False
             self._density = field
@@ -445,7 +510,7 @@ class Scenario(_Model):
     def simulation(self, **overrides: Any) -> Simulation:
         """A :class:`~gvsearch.Simulation` of this scenario (``overrides``: option fields)."""
         return Simulation(
-            self.grid(),
+            self.space(),
             self.positions(),
             self.sensors(),
             self.initial_density(),
@@ -459,6 +524,7 @@ class Scenario(_Model):
         if isinstance(self.density, FileDensity):
             p = Path(self.density.path)
             data["density"]["path"] = str(p if p.is_absolute() else (self._base_dir / p))
+        absolute_paths(data, self._base_dir)
         return from_dict(data, base_dir=self._base_dir)
 
     def to_toml(self) -> str:
@@ -534,6 +600,9 @@ _TAGS = {
     "gaussian_mixture",
     "file",
     "random_mixture",
+    "regions",
+    "rings",
+    "raster",
 }
 
 
@@ -549,6 +618,26 @@ def _key_path(loc: tuple[Any, ...]) -> str:
     return out
 
 
+# Values in messages: short, so a bad table is quoted by its start, not in full.
+_SHORT = reprlib.Repr()
+_SHORT.maxstring, _SHORT.maxother, _SHORT.maxlevel, _SHORT.maxdict, _SHORT.maxlist = (
+    40,
+    40,
+    2,
+    3,
+    4,
+)
+
+
+def _known_keys() -> set[str]:
+    """Every key any scenario table accepts (for 'did you mean' hints)."""
+    keys: set[str] = set()
+    for obj in globals().values():
+        if isinstance(obj, type) and issubclass(obj, BaseModel) and obj is not BaseModel:
+            keys.update(obj.model_fields)
+    return keys
+
+
 def format_validation_error(exc: ValidationError) -> str:
     """One line per problem: ``key.path: what is wrong (got value)``."""
     lines = []
@@ -557,22 +646,27 @@ def format_validation_error(exc: ValidationError) -> str:
         msg = err["msg"].removeprefix("Value error, ")
         if err["type"] == "extra_forbidden":
             msg = "unknown key"
+            name = str(err["loc"][-1]) if err["loc"] else ""
+            close = difflib.get_close_matches(name, sorted(_known_keys()), n=1, cutoff=0.7)
+            if close:
+                msg += f" (did you mean `{close[0]}`?)"
         elif err["type"] == "missing":
             msg = "required key is missing"
         text = f"{key}: {msg}" if key else msg
         if err["type"] not in ("value_error", "missing", "assertion_error") and "input" in err:
-            text += f" (got {err['input']!r})"
+            text += f" (got {_SHORT.repr(err['input'])})"
         lines.append(text)
     return "\n".join(dict.fromkeys(lines))
 
 
 def from_dict(data: dict[str, Any], *, base_dir: str | os.PathLike[str] | None = None) -> Scenario:
     """Validate a scenario given as a dictionary (the parsed TOML)."""
+    base = Path.cwd() if base_dir is None else Path(base_dir).resolve()
     try:
-        scenario = Scenario.model_validate(data)
+        scenario = Scenario.model_validate(data, context={"base_dir": base})
     except ValidationError as exc:
         raise ScenarioError(format_validation_error(exc)) from None
-    scenario._base_dir = Path.cwd() if base_dir is None else Path(base_dir).resolve()
+    scenario._base_dir = base
     return scenario
 
 
