@@ -55,7 +55,7 @@ def own_control(control: ControlLaw, index: int) -> ControlLaw:
         for f in dataclasses.fields(control)
         if isinstance(getattr(control, f.name), tuple)
     }
-    return dataclasses.replace(control, **changes) if changes else control  # type: ignore[type-var]
+    return dataclasses.replace(control, **changes) if changes else control
 
 
 class Agent:
@@ -234,6 +234,7 @@ class Agent:
         self.seen.add(key)
         if not own.any():
             return None
+        assert res.phi is not None  # a pass with search returns its density
         view = self.phi[win.slices]
         view[own] = res.phi[own]
         return SearchEvent(

@@ -57,7 +57,7 @@ class WindowGrid(Grid):
     slices: tuple[slice, ...]
 
     @cached_property
-    def axes(self) -> tuple[NDArray[np.float64], ...]:  # type: ignore[override]
+    def axes(self) -> tuple[NDArray[np.float64], ...]:
         return tuple(a[s] for a, s in zip(self.parent.axes, self.slices))
 
 
@@ -70,13 +70,15 @@ class Window(Domain):
 
     def __init__(self, parent: Domain, start: Sequence[int], stop: Sequence[int]) -> None:
         self.parent = parent
-        self.grid = WindowGrid(parent.grid, start, stop)
+        grid = WindowGrid(parent.grid, start, stop)
+        self.grid = grid
+        self._slices = grid.slices
         m = parent.mask
         self._mask = None if m is None else np.ascontiguousarray(m[self.slices])
 
     @property
     def slices(self) -> tuple[slice, ...]:
-        return self.grid.slices  # type: ignore[attr-defined, no-any-return]
+        return self._slices
 
     @property
     def mask(self) -> NDArray[np.bool_] | None:
