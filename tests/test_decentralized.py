@@ -46,7 +46,7 @@ def _lockstep(grid, pos, team, phi0, opts, comm):
         nonlocal bad_labels, worst
         labels = central.current.partition.labels
         for a in dec.agents:
-            mine = np.zeros(grid.shape, dtype=bool)
+            mine = np.zeros(labels.shape, dtype=bool)
             if a.window is not None:
                 mine[a.window.slices] = a.cell
             bad_labels += int(np.count_nonzero(mine != (labels == a.index)))
@@ -96,6 +96,29 @@ def test_equal_to_central_with_sufficient_range(seed, ndim, strategy, radius):
     np.testing.assert_array_equal(res.searched, ref.searched)
     np.testing.assert_allclose(res.objective, ref.objective, rtol=1e-9, atol=TOL)
     np.testing.assert_array_equal(res.labels, ref.labels)
+
+
+def test_equal_on_an_area_with_a_hole_and_shifted_sensors():
+    pytest.importorskip("shapely")
+    area = gv.Area.from_polygon(
+        [(0, 0), (10, 0), (10, 6), (0, 6)], holes=[[(4, 2), (6, 2), (6, 4), (4, 4)]], cell=0.25
+    )
+    team = [
+        gv.GaussianSensor(0.8, 0.3),
+        gv.GaussianSensor(0.8, 0.1, 3.0, shifted=True),
+        gv.GaussianSensor(0.7, 0.5, 2.5, shifted=True),
+    ]
+    pos = [[1.0, 1.0], [8.0, 1.0], [2.0, 5.0]]
+    phi0 = area.restrict("phi0", area.grid.uniform())
+    opts = gv.SimulationOptions(strategy="hcds", max_time=6, backend="numpy")
+    ref = gv.Simulation(area, pos, team, phi0, options=opts).run()
+    need = float(sufficient_comm_range(area, ref.positions, team).max())
+    comm = Communication(comm_range=need * (1 + 1e-9))
+    _, dec, bad_labels, worst = _lockstep(area, pos, team, phi0, opts, comm)
+    assert bad_labels == 0
+    assert worst <= TOL
+    # Cells outside the area stay outside in the decentralized labels too.
+    assert np.all(dec.result().labels[~area.mask] == -2)
 
 
 def test_equal_on_the_numba_backend_and_through_simulate():
