@@ -143,6 +143,8 @@ class RobotNode:
         self.path_msg.header.frame_id = "map"
         if resumed:
             self._catch_up()
+        if config.external:
+            self._wait_for_vehicle()
 
     # ------------------------------------------------------------------ messages
 
@@ -327,6 +329,22 @@ class RobotNode:
         self.track = _Track(**meta["track"])
         self.t = int(meta["t"]) + 1
         self.track.resumed_at.append(self.t)
+
+    def _wait_for_vehicle(self) -> None:
+        """Wait (up to ``startup``) for the vehicle: a cmd_vel subscriber and a first pose.
+
+        A velocity published before the vehicle's subscription is matched is lost, and
+        the search starts from where the vehicle really is.
+        """
+        assert self.pub_cmd is not None
+        end = _time.monotonic() + self.config.startup
+        while _time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.02)
+            if self.measured is not None and self.pub_cmd.get_subscription_count() > 0:
+                break
+        if self.measured is not None:
+            a = self.agent
+            a.position = np.ascontiguousarray(a.domain.project(self.measured[None])[0])
 
     def _catch_up(self) -> None:
         """After a restart: listen for the peers, then join at the instant they are at."""
