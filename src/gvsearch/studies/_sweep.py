@@ -47,6 +47,7 @@ from .._io import (
     prepare_output,
     record_outputs,
 )
+from ..decentralized import communication_from_dict
 from ..scenarios._scenario import (
     ScenarioError,
     format_validation_error,
@@ -94,6 +95,8 @@ class SweepRun:
     scenario: dict[str, Any] = field(repr=False)
     base_dir: str = field(repr=False, default=".")
     density_seed: int | None = None
+    #: The base's ``execution`` table (``gvsearch.decentralized.simulate_scenario``).
+    execution: dict[str, Any] | None = None
 
 
 # ---------------------------------------------------------------------- building runs
@@ -234,20 +237,26 @@ def build_runs(
             if random_density and not _explicit(params, "density"):
                 density["seed"] = density_seed  # type: ignore[index]
             label = ", ".join(f"{k} = {v!r}" for k, v in params.items()) or "the base"
+            # Not a scenario key: how the scenario executes (decentralized agents).
+            execution = data.pop("execution", None)
             try:
+                if execution is not None:
+                    communication_from_dict(execution)
                 sc = from_dict(data, base_dir=base_dir)
                 resolved = sc.resolved().model_dump(mode="json")
-            except ScenarioError as exc:
+            except ValueError as exc:  # ScenarioError included
                 raise SweepError(f"with {label}: {exc}") from None
+            keyed = resolved if execution is None else {**resolved, "execution": execution}
             runs.append(
                 SweepRun(
-                    run_id=_run_id(params, r, resolved),
+                    run_id=_run_id(params, r, keyed),
                     params=params,
                     replicate=r,
                     seed=_seed(agents),
                     scenario=resolved,
                     base_dir=str(base_dir),
                     density_seed=_seed(density) if random_density else None,
+                    execution=execution,
                 )
             )
     return runs
@@ -281,7 +290,12 @@ def execute(run: SweepRun) -> dict[str, Any]:
         from ..runs._runner import run as run_scenario
 
         sc = from_dict(run.scenario, base_dir=run.base_dir)
-        res = run_scenario(sc, save_phi="none")
+        if run.execution is None:
+            res = run_scenario(sc, save_phi="none")
+        else:
+            from ..decentralized import simulate_scenario
+
+            res = simulate_scenario(sc, run.execution, save_phi="none")
         s = res.summary()
         path = np.asarray(s["path_length"])
         row |= {
