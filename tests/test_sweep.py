@@ -438,3 +438,38 @@ def test_the_local_cluster_serves_no_http(tmp_path):
     # This process hosts the scheduler and the nannies: their comm ports are all it
     # listens on (no HTTP server, on 8787 or elsewhere).
     assert seen["ports"] == seen["comms"] and 8787 not in seen["ports"]
+
+
+def test_sweep_figure_labels_are_readable_and_censored_groups_marked():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import pandas as pd
+
+    from gvsearch.studies._stats import param_label, plot_comparison
+
+    assert param_label("agents.count") == "team size"
+    assert param_label("control.slow_radius") == "slow radius"
+    rows = []
+    for strat, reached in (("hsds", 3), ("hcds", 5)):
+        for n in (2, 4, 8, 16):
+            rows.append(
+                {
+                    "agents.count": n,
+                    "strategy.name": strat,
+                    "metric": "time_to_target",
+                    "count": 5,
+                    "mean": 10.0 / n,
+                    "ci95_low": 9.0 / n,
+                    "ci95_high": 11.0 / n,
+                    "reached": reached if n == 2 else 5,
+                }
+            )
+    import matplotlib.pyplot as plt
+
+    _, ax = plt.subplots()
+    plot_comparison(pd.DataFrame(rows), ["agents.count", "strategy.name"], ax=ax)
+    texts = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert texts == ["HCDS", "HSDS (reached in 18 of 20)"]
+    assert ax.get_xscale() == "log" and ax.get_xlabel() == "team size"
+    plt.close("all")

@@ -410,6 +410,10 @@ def _figures(runs, folder: Path, cells: int, dpi: int) -> list[str]:
     for col, case in enumerate(CASES):
         pair = [runs[case, "hsds"], runs[case, "hcds"]]
         plot.plot_uncertainty(pair, against="time", ax=axes[0, col])
+        # HCDS finishes in a tenth of HSDS's time: a symmetric log axis shows both.
+        axes[0, col].set_xscale("symlog", linthresh=10)
+        axes[0, col].set_xlim(left=0)
+        axes[0, col].set_xlabel("time (linear to 10, then logarithmic)")
         axes[0, col].set_title(f"({'abc'[col]}) {CASES[case]['title']}")
         plot.plot_uncertainty(pair, against="searches", ax=axes[1, col])
         axes[1, col].set_title(f"({'def'[col]}) {CASES[case]['title']}")

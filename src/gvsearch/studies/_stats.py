@@ -95,9 +95,33 @@ def summarize(table, params: list[str]):
     return pd.DataFrame(rows)
 
 
+#: Readable names of common swept keys; others show their last dotted part.
+_PARAM_NAMES = {
+    "agents.count": "team size",
+    "strategy.name": "strategy",
+    "strategy.tolerance": "HSDS tolerance",
+    "control.gain": "gain",
+    "control.max_speed": "top speed",
+    "domain.cells": "cells",
+}
+
+
+def param_label(name: str) -> str:
+    """A swept key (``agents.count``) as an axis or legend label (``team size``)."""
+    return _PARAM_NAMES.get(name, name.split(".")[-1].replace("_", " "))
+
+
+def _value_label(name: str, value: object) -> str:
+    return str(value).upper() if name == "strategy.name" else str(value)
+
+
 def plot_comparison(summary, params: list[str], *, metric: str = "time_to_target", ax=None):
     """Mean ``metric`` with 95 % bands: x = the first numeric swept parameter, one line
     per value of the first other parameter (HSDS against HCDS, typically).
+
+    Groups where some runs never reached the target are censored (their mean counts
+    those runs at the horizon): their points are hollow and the legend says
+    "reached in k of n". Team sizes that span a factor of 4 or more get a log2 axis.
 
     Returns
     -------
@@ -123,19 +147,47 @@ def plot_comparison(summary, params: list[str], *, metric: str = "time_to_target
         colors = agent_colors(len(groups) if hue else 1)
         for (name, grp), color in zip(groups, colors):
             grp = grp.groupby(x, as_index=False).agg(
-                {"mean": "mean", "ci95_low": "mean", "ci95_high": "mean"}
+                {
+                    "mean": "mean",
+                    "ci95_low": "mean",
+                    "ci95_high": "mean",
+                    "count": "sum",
+                    "reached": "sum",
+                }
             )
             c, style = STRATEGY_STYLE.get(str(name), (color, "-"))
-            label = f"{hue} = {name}" if hue else metric
-            artists += ax.plot(grp[x], grp["mean"], style, marker="o", color=c, label=label)
+            label = _value_label(hue, name) if hue else param_label(metric)
+            censored = grp["reached"] < grp["count"]
+            if censored.any():
+                label += f" (reached in {int(grp['reached'].sum())} of {int(grp['count'].sum())})"
+            artists += ax.plot(grp[x], grp["mean"], style, color=c, label=label)
+            artists.append(
+                ax.scatter(grp[x][~censored], grp["mean"][~censored], color=c, zorder=3, s=25)
+            )
+            artists.append(
+                ax.scatter(
+                    grp[x][censored],
+                    grp["mean"][censored],
+                    facecolors="white",
+                    edgecolors=c,
+                    zorder=3,
+                    s=30,
+                )
+            )
             artists.append(
                 ax.fill_between(
                     grp[x], grp["ci95_low"], grp["ci95_high"], color=c, alpha=0.2, lw=0
                 )
             )
-        ax.set_xlabel(x)
+        xs = np.asarray(data[x], dtype=float)
+        if np.all(xs > 0) and np.all(xs == np.round(xs)) and xs.max() >= 4 * xs.min():
+            ax.set_xscale("log", base=2)
+            ax.set_xticks(sorted(set(xs)), [f"{v:g}" for v in sorted(set(xs))])
+        ax.set_xlabel(param_label(x))
     else:
-        labels = [", ".join(str(r[p]) for p in params) or "all" for _, r in data.iterrows()]
+        labels = [
+            ", ".join(_value_label(p, r[p]) for p in params) or "all" for _, r in data.iterrows()
+        ]
         err = np.vstack([data["mean"] - data["ci95_low"], data["ci95_high"] - data["mean"]])
         artists.append(
             ax.bar(
@@ -147,11 +199,11 @@ def plot_comparison(summary, params: list[str], *, metric: str = "time_to_target
             )
         )
         ax.set_xticks(range(len(data)), labels, rotation=20, ha="right")
-    ax.set_ylabel(f"{metric.replace('_', ' ')} (mean, 95 % CI)")
-    ax.set_title(f"{metric.replace('_', ' ')} across the sweep")
+    ax.set_ylabel(f"{param_label(metric)} (mean, 95 % CI)")
+    ax.set_title(f"{param_label(metric)} across the sweep")
     ax.grid(alpha=0.3)
     if numeric:
-        ax.legend()
+        ax.legend(title=param_label(hue) if numeric and hue else None)
     return artists
 
 
