@@ -309,10 +309,13 @@ def plot_partition(
     return PlotResult(ax, out)
 
 
-def plot_trajectories(result: SearchResult, *, ax: Axes | None = None) -> PlotResult:
+def plot_trajectories(
+    result: SearchResult, *, legend: str = "outside", ax: Axes | None = None
+) -> PlotResult:
     """Agent paths: '+' at the start, 'o' at each search instant, one colour per agent.
 
-    3-D results are projected onto the x-y plane.
+    3-D results are projected onto the x-y plane. ``legend`` is ``"outside"`` (right of
+    the axes: leave room for it) or ``"inside"`` (for panels of a larger figure).
 
     Teams larger than :data:`MAX_LABELLED` get no legend or labels, and one artist
     for all paths, starts and searches.
@@ -344,24 +347,24 @@ def plot_trajectories(result: SearchResult, *, ax: Axes | None = None) -> PlotRe
     flat = " (x-y projection)" if result.grid.ndim == 3 else ""
     ax.set_title(f"{result.strategy.upper()} trajectories{flat} ({result.n_searches} searches)")
     paths, _ = ax.get_legend_handles_labels()
-    _marks_legend(ax, paths)
+    _marks_legend(ax, paths, inside=legend == "inside")
     return PlotResult(ax, out)
 
 
-def _marks_legend(ax: Axes, paths: list[Any], title: str | None = None) -> None:
+def _marks_legend(
+    ax: Axes, paths: list[Any], title: str | None = None, *, inside: bool = False
+) -> None:
     """The legend right of the axes: the agents' paths (if named), then the marks."""
     marks = [
         Line2D([], [], ls="", marker="+", color="black", ms=8, mew=2, label="start"),
         Line2D([], [], ls="", marker="o", mfc="none", mec="0.3", ms=5, label="search"),
     ]
-    ax.legend(
-        handles=[*paths, *marks],
-        fontsize=7,
-        loc="upper left",
-        bbox_to_anchor=(1.02, 1.0),
-        borderaxespad=0.0,
-        title=title,
+    where: dict[str, Any] = (
+        {"loc": "best", "framealpha": 0.85}
+        if inside
+        else {"loc": "upper left", "bbox_to_anchor": (1.02, 1.0), "borderaxespad": 0.0}
     )
+    ax.legend(handles=[*paths, *marks], fontsize=7, title=title, **where)
 
 
 def _many_trajectories(result: SearchResult, colors: list[str], ax: Axes) -> PlotResult:

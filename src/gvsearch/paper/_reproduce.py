@@ -400,7 +400,7 @@ def _figures(runs, folder: Path, cells: int, dpi: int) -> list[str]:
     fig, axes = plt.subplots(2, 3, figsize=(15, 10))
     for row, strat in enumerate(("hsds", "hcds")):
         for col, case in enumerate(CASES):
-            plot.plot_trajectories(runs[case, strat], ax=axes[row, col])
+            plot.plot_trajectories(runs[case, strat], legend="inside", ax=axes[row, col])
             axes[row, col].set_title(
                 f"({'abcdef'[3 * row + col]}) {strat.upper()}, {CASES[case]['title']}"
             )
