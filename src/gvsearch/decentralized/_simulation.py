@@ -30,13 +30,14 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.sparse.csgraph import minimum_spanning_tree
 
 from .._validate import check_number
-from ..core._partition import check_positions, partition
+from ..core._partition import partition
 from ..core._sensors import Sensor, check_sensors
-from ..core._team import OUTSIDE, UNREACHED, check_can_search
+from ..core._team import OUTSIDE, UNREACHED
 from ..results._result import SearchResult
 from ..space._domain import Domain, as_domain
 from ..space._grid import Grid
 from ..strategies._options import SimulationOptions
+from ..strategies._simulation import check_inputs
 from ..strategies._strategy import HCDS, HSDS
 from ._agent import Agent, apply_search, local_pass
 from ._bus import MessageBus, SearchEvent
@@ -159,15 +160,7 @@ class DecentralizedSimulation:
                 f"got {opts.strategy_name!r}"
             )
         comm = Communication() if communication is None else communication
-        domain = as_domain(space)
-        pos = check_positions(domain, positions)
-        team = check_sensors(sensors, pos.shape[0])
-        check_can_search(team)
-        phi = domain.restrict("phi0", phi0)
-        if phi.min() < 0 or phi.max() > 1:
-            raise ValueError(
-                f"phi0 values must lie in [0, 1], got range [{phi.min():g}, {phi.max():g}]"
-            )
+        domain, pos, team, phi = check_inputs(space, positions, sensors, phi0)
         opts.control.check(pos.shape[0])
         self.searches_on_arrival = opts.strategy.searches_on_arrival
         self.domain = domain

@@ -153,6 +153,26 @@ def _check_order(positions: object, sensors: object) -> None:
         raise TypeError("the arguments are (space, positions, sensors, phi0): sensors came second")
 
 
+def check_inputs(
+    space: Grid | Domain, positions: ArrayLike, sensors: Sequence[Sensor], phi0: ArrayLike
+) -> tuple[Domain, NDArray[np.float64], tuple[Sensor, ...], NDArray[np.float64]]:
+    """Validate a simulation's space, positions, searching team and initial density.
+
+    Returns the domain, the positions, the sensors and a copy of ``phi0`` set to 0
+    outside the domain's cells (raises ValueError naming the argument and value).
+    """
+    domain = as_domain(space)
+    pos = check_positions(domain, positions)
+    team = check_sensors(sensors, pos.shape[0])
+    check_can_search(team)
+    phi = domain.restrict("phi0", phi0)
+    if phi.min() < 0 or phi.max() > 1:
+        raise ValueError(
+            f"phi0 values must lie in [0, 1], got range [{phi.min():g}, {phi.max():g}]"
+        )
+    return domain, pos, team, phi
+
+
 class Simulation:
     """One simulation, advanced one time instant per :meth:`step`; can checkpoint.
 
@@ -197,16 +217,8 @@ class Simulation:
         opts = SimulationOptions() if options is None else options
         if not isinstance(opts, SimulationOptions):
             raise ValueError(f"options must be SimulationOptions, got {type(opts).__name__}")
-        domain = as_domain(space)
+        domain, pos, team, phi = check_inputs(space, positions, sensors, phi0)
         grid = domain.grid
-        pos = check_positions(domain, positions)
-        team = check_sensors(sensors, pos.shape[0])
-        check_can_search(team)
-        phi = domain.restrict("phi0", phi0)
-        if phi.min() < 0 or phi.max() > 1:
-            raise ValueError(
-                f"phi0 values must lie in [0, 1], got range [{phi.min():g}, {phi.max():g}]"
-            )
         opts.control.check(pos.shape[0])
         _check_snapshot_memory(grid, opts.save_phi, opts.n_steps_max)
         self.domain = domain
