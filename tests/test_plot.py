@@ -79,8 +79,18 @@ def test_three_d_results_project_or_refuse():
     res = gv.simulate(grid, [[1, 1, 1], [2, 2, 2]], TEAM[:2], grid.uniform(), target=0.5)
     art = plot.plot_trajectories(res)
     assert len(art["paths"]) == 2
-    with pytest.raises(ValueError, match="needs a 2-D grid"):
+    with pytest.raises(ValueError, match="drawn as a slice: give z"):
         plot.plot_phi(res)
+    with pytest.raises(ValueError, match=r"z = 9 lies outside the grid's z range \[0, 4\]"):
+        plot.plot_phi(res, z=9.0)
+    # The slice at z = 1.0 is the layer of cells whose centres are nearest (z = 1.0).
+    art = plot.plot_phi(res, z=1.0)
+    k = int(np.argmin(np.abs(grid.axes[2] - 1.0)))
+    np.testing.assert_array_equal(art["image"].get_array().T, res.phi_snapshots[-1][:, :, k])
+    labels3 = gv.partition(grid, res.positions[-1], res.sensors).labels[:, :, k]
+    expected = plot.boundary_segments(gv.Grid([0, 0], [4, 4], (10, 10)), labels3)
+    assert len(art["boundaries"].get_segments()) == len(expected)
+    assert "slice z = 1" in art.ax.get_title()
     with pytest.raises(ValueError, match="needs a 2-D grid"):
         plot.plot_partition(grid, [[1, 1, 1]], TEAM[:1])
 

@@ -255,15 +255,40 @@ def validate(
 @app.command()
 def plot(
     result_dir: Annotated[Path, typer.Argument(help="A folder written by `gvsearch run`.")],
+    slice_: Annotated[
+        str | None,
+        typer.Option("--slice", help="3-D runs: the slice the density is drawn on, z=VALUE."),
+    ] = None,
 ) -> None:
-    """(Re)draw the figures of a saved run into its folder."""
+    """(Re)draw the figures of a saved run into its folder (3-D runs: the density on the
+    slice --slice z=VALUE, the middle one by default)."""
     from ..runs._outputs import write_figures
 
     _agg()
-    written = write_figures(_load_result(result_dir), result_dir)
+    try:
+        written = write_figures(_load_result(result_dir), result_dir, z=_slice(slice_))
+    except ValueError as exc:
+        _fail(str(exc), code=2)
     _record_in_run(result_dir, written)
     for path in written:
         typer.echo(str(path))
+
+
+def _slice(text: str | None) -> float | None:
+    """``z=VALUE`` from --slice, as a number."""
+    if text is None:
+        return None
+    axis, _, value = text.partition("=")
+    try:
+        if axis.strip() != "z":
+            raise ValueError
+        return float(value)
+    except ValueError:
+        _fail(f"--slice must look like z=2.5, got {text!r}", code=2)
+
+
+def _middle_z(result) -> float:
+    return float(0.5 * (result.grid.lower[2] + result.grid.upper[2]))
 
 
 def _record_in_run(result_dir: Path, paths: list[Path]) -> None:
@@ -308,12 +333,17 @@ def animate(
         typer.Option(help="Frames per second (3: a third of a second per instant).", min=1),
     ] = 3,
     every: Annotated[int, typer.Option(help="Draw every N-th time instant.", min=1)] = 1,
+    slice_: Annotated[
+        str | None,
+        typer.Option("--slice", help="3-D runs: the slice drawn, z=VALUE [the middle]."),
+    ] = None,
     out: Annotated[
         Path | None, typer.Option("--out", "-o", help="Output file [RESULT_DIR/animation.FMT].")
     ] = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
 ) -> None:
-    """Render a saved 2-D run over time: density, cell boundaries, agents and trails.
+    """Render a saved run over time: density, cell boundaries, agents and trails (3-D
+    runs: on the slice --slice z=VALUE).
 
     GIF through Pillow; MP4 through the ffmpeg that imageio-ffmpeg bundles.
     """
@@ -333,6 +363,7 @@ def animate(
             target,
             fps=fps,
             every=every,
+            z=_slice(slice_) if slice_ or result.grid.ndim == 2 else _middle_z(result),
             progress=lambda done, total: bar.update(done, f"frame {done}/{total}"),
         )
     except (ValueError, ImportError) as exc:

@@ -452,20 +452,58 @@ def plot_uncertainty(
     return PlotResult(ax, {"lines": lines})
 
 
+class _Plane:
+    """The x-y plane a figure of a result draws: the grid itself, or a slice z = const
+    of a 3-D grid (fields and partitions cut at the nearest layer of cells)."""
+
+    def __init__(self, result: SearchResult, z: float | None) -> None:
+        self.result = result
+        grid = result.grid
+        self.k: int | None = None
+        if grid.ndim == 2:
+            if z is not None:
+                raise ValueError("z slices 3-D results only; this one is 2-D")
+            self.grid = grid
+        else:
+            if z is None:
+                raise ValueError("a 3-D result is drawn as a slice: give z (e.g. z=2.5)")
+            lo, hi = float(grid.lower[2]), float(grid.upper[2])
+            if not lo <= z <= hi:
+                raise ValueError(f"z = {z:g} lies outside the grid's z range [{lo:g}, {hi:g}]")
+            self.k = int(np.argmin(np.abs(grid.axes[2] - z)))
+            self.z = float(grid.axes[2][self.k])
+            self.grid = Grid(grid.lower[:2], grid.upper[:2], grid.shape[:2])
+        m = result.mask
+        self.mask = None if m is None else (m if self.k is None else m[:, :, self.k])
+
+    def cut(self, field: NDArray[Any]) -> NDArray[Any]:
+        return field if self.k is None else field[:, :, self.k]
+
+    def labels(self, pos: NDArray[np.float64]) -> NDArray[np.int32]:
+        return self.cut(_labels(self.result, pos))
+
+    def suffix(self) -> str:
+        return "" if self.k is None else f", slice z = {self.z:g}"
+
+
 def plot_phi(
     result: SearchResult,
     *,
     snapshot: int = -1,
     scale: str = "auto",
+    z: float | None = None,
     ax: Axes | None = None,
 ) -> PlotResult:
     """The uncertainty density at a saved instant, with the partition and the agents.
 
     Parameters
     ----------
-    result : SearchResult (2-D)
+    result : SearchResult (2-D, or 3-D with ``z``)
     snapshot : int, default -1
         Index into ``result.snapshot_time``; -1 is the last saved density.
+    z : float, optional
+        For a 3-D result: the height of the slice drawn (the nearest layer of cells);
+        agents are drawn at their x-y positions.
     scale : {"auto", "initial", "log"}, default "auto"
         Colour scale: from 0 to this density's own maximum (so a nearly searched area
         still shows its structure), from 0 to the initial maximum, or logarithmic.
@@ -475,21 +513,22 @@ def plot_phi(
     dict
         ``image`` (AxesImage), ``colorbar``, ``boundaries``, ``agents``.
     """
-    grid = result.grid
-    _need_2d(grid, "plot_phi")
+    plane = _Plane(result, z)
+    grid = plane.grid
     ax = _axes(ax)
     n = result.snapshot_time.size
     if not -n <= snapshot < n:
         raise ValueError(f"snapshot {snapshot} out of range: {n} densities were saved")
     t = result.snapshot_time[snapshot]
-    phi = result.phi_snapshots[snapshot]
+    phi = plane.cut(result.phi_snapshots[snapshot])
     i = int(np.flatnonzero(result.time == t)[-1])
     pos = result.positions[i]
-    labels = _labels(result, pos)
+    labels = plane.labels(pos)
+    mask = plane.mask
     extent = (grid.lower[0], grid.upper[0], grid.lower[1], grid.upper[1])
     if scale not in ("auto", "initial", "log"):
         raise ValueError(f"scale must be 'auto', 'initial' or 'log', got {scale!r}")
-    shown = phi if result.mask is None else phi[result.mask]
+    shown = phi if mask is None else phi[mask]
     top = float(shown.max()) if scale == "auto" else float(result.phi_snapshots[0].max())
     top = max(top, 1e-12)
     norm: Normalize
@@ -501,7 +540,7 @@ def plot_phi(
         norm = Normalize(vmin=0.0, vmax=top)
     out: dict[str, Any] = {}
     out["image"] = ax.imshow(
-        phi.T if result.mask is None else np.ma.masked_where(~result.mask.T, phi.T),
+        phi.T if mask is None else np.ma.masked_where(~mask.T, phi.T),
         origin="lower",
         extent=extent,
         cmap="viridis",
@@ -524,8 +563,8 @@ def plot_phi(
         zorder=5,
         path_effects=[patheffects.withStroke(linewidth=2.6, foreground="black")],
     )
-    _domain(ax, grid, mask=result.mask, geo=getattr(result, "geo", None))
-    ax.set_title(f"Uncertainty at t = {t:g}")
+    _domain(ax, grid, mask=mask, geo=getattr(result, "geo", None))
+    ax.set_title(f"Uncertainty at t = {t:g}{plane.suffix()}")
     return PlotResult(ax, out)
 
 
@@ -559,6 +598,7 @@ def animate(
     *,
     fps: int = 3,
     every: int = 1,
+    z: float | None = None,
     dpi: int = 80,
     progress: Callable[[int, int], None] | None = None,
 ) -> Path:
@@ -566,12 +606,14 @@ def animate(
 
     Parameters
     ----------
-    result : SearchResult (2-D, with densities saved at searches)
+    result : SearchResult (2-D, or 3-D with ``z``; with densities saved at searches)
     path : path ending in ``.gif`` (Pillow) or ``.mp4`` (imageio-ffmpeg's ffmpeg)
     fps : int, default 3
         Frames per second; the default shows each instant for a third of a second.
     every : int, default 1
         Draw every ``every``-th time instant (the last is always drawn).
+    z : float, optional
+        For a 3-D result: the height of the slice drawn.
     dpi : int, default 80
     progress : callable, optional
         Called as ``progress(done, total)`` after each frame.
@@ -586,8 +628,8 @@ def animate(
 
     from .._io import atomic_write
 
-    grid = result.grid
-    _need_2d(grid, "animate")
+    plane = _Plane(result, z)
+    grid = plane.grid
     path = Path(path)
     fmt = path.suffix.lower().lstrip(".")
     if fmt not in ("gif", "mp4"):
@@ -604,7 +646,7 @@ def animate(
     fig, ax = plt.subplots(figsize=(5.5, 4.8))
     fig.subplots_adjust(left=0.09, right=0.97, bottom=0.08, top=0.92)
     # The initial density figure, whose artists each frame then updates.
-    art = plot_phi(result, snapshot=0, ax=ax)
+    art = plot_phi(result, snapshot=0, z=z, ax=ax)
     image, bounds, dots = art["image"], art["boundaries"], art["agents"]
     halo = [patheffects.withStroke(linewidth=2.8, foreground="white")]
     colors = agent_colors(result.n_agents)
@@ -615,13 +657,13 @@ def animate(
     def draw(n: int) -> None:
         i = frames[n]
         pos = result.positions[i]
-        image.set_data(phi_at(result, i).T)
-        bounds.set_segments(boundary_segments(grid, _labels(result, pos)))
+        image.set_data(plane.cut(phi_at(result, i)).T)
+        bounds.set_segments(boundary_segments(grid, plane.labels(pos)))
         trails.set_segments(list(result.positions[: i + 1, :, :2].transpose(1, 0, 2)))
         dots.set_offsets(pos[:, :2])
         ax.set_title(
             f"{result.strategy.upper()}  t = {result.time[i]:g}  searches "
-            f"{result.search_count[i]}  mean φ {result.mean_uncertainty[i]:.3f}"
+            f"{result.search_count[i]}  mean φ {result.mean_uncertainty[i]:.3f}{plane.suffix()}"
         )
 
     writer: animation.AbstractMovieWriter

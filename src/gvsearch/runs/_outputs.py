@@ -33,10 +33,13 @@ def _write_csv(path: Path, columns: dict[str, np.ndarray]) -> None:
         w.writerows([repr(v) if isinstance(v, float) else v for v in row] for row in rows)
 
 
-def write_figures(result: SearchResult, folder: str | os.PathLike[str]) -> list[Path]:
+def write_figures(
+    result: SearchResult, folder: str | os.PathLike[str], *, z: float | None = None
+) -> list[Path]:
     """Write the standard figures of a run into ``folder``; returns their paths.
 
-    Partition and density figures are skipped for 3-D runs (see :mod:`gvsearch.figures`).
+    For 3-D runs the partition figure is skipped and the density is drawn on the slice
+    at height ``z`` (default: the middle of the grid).
     """
     # Plain Figures drawn by Agg: no pyplot backend to resolve and no figure registry;
     # fixed margins instead of tight_layout, which measured a third of the drawing time.
@@ -72,9 +75,11 @@ def write_figures(result: SearchResult, folder: str | os.PathLike[str]) -> list[
         )
         ax.set_title(f"Final generalized Voronoi partition (t = {result.time[-1]:g})")
         save(fig, "partition.png")
-        fig, ax = subplots(1, (6, 5), left=0.1, right=0.95, bottom=0.1, top=0.93)
-        plot.plot_phi(result, ax=ax)
-        save(fig, "phi.png")
+    if result.grid.ndim == 3 and z is None:
+        z = float(0.5 * (result.grid.lower[2] + result.grid.upper[2]))
+    fig, ax = subplots(1, (6, 5), left=0.1, right=0.95, bottom=0.1, top=0.93)
+    plot.plot_phi(result, z=z, ax=ax)
+    save(fig, "phi.png")
     return written
 
 
