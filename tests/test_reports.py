@@ -589,3 +589,23 @@ def test_long_fine_runs_are_decimated_to_fit(tmp_path):
     shown = res.search_count[frames["index"]]
     assert len(frames["density"]["levels"]) == len(np.unique(shown))
     assert path.stat().st_size < 7_000_000
+
+
+def test_run_report_flag_writes_and_lists_the_report(tmp_path):
+    from typer.testing import CliRunner
+
+    from gvsearch.cli import app
+
+    scen = tmp_path / "s.toml"
+    text = (Path(__file__).parent.parent / "examples" / "paper_case1_hcds.toml").read_text()
+    scen.write_text(text.replace("cells = [200, 200]", "cells = [40, 40]"))
+    out = tmp_path / "run"
+    r = CliRunner().invoke(app, ["run", str(scen), "--out", str(out), "-q", "--report"])
+    assert r.exit_code == 0, r.output
+    assert (out / "report.html").is_file()
+    manifest = json.loads((out / ".gvsearch-manifest.json").read_text())
+    assert "report.html" in manifest["files"]
+    # An --overwrite replaces gvsearch's report too: it is gvsearch's file.
+    r = CliRunner().invoke(app, ["run", str(scen), "--out", str(out), "-q", "--overwrite"])
+    assert r.exit_code == 0, r.output
+    assert not (out / "report.html").exists()

@@ -34,6 +34,11 @@ app = typer.Typer(
 )
 err = Console(stderr=True)
 
+#: The --report flag of the commands that write a folder a report can show.
+ReportFlag = Annotated[
+    bool, typer.Option("--report", help="Also write OUT/report.html (needs the report extra).")
+]
+
 
 def _fail(message: str, code: int = 1) -> NoReturn:
     err.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
@@ -130,6 +135,7 @@ def run(
         Path | None,
         typer.Option(help="Continue the interrupted run whose --out was this folder."),
     ] = None,
+    report_html: ReportFlag = False,
 ) -> None:
     """Run one scenario and write summary.json, trajectories.csv, uncertainty.csv,
     result.nc, the resolved scenario.toml and figures into OUT.
@@ -216,6 +222,9 @@ def run(
         f"final mean uncertainty {s['final_mean_uncertainty']:.4g}; {reached}. "
         f"Results in {out}/"
     )
+    if report_html:
+        assert out is not None
+        _write_report(out)
 
 
 @app.command()
@@ -489,6 +498,7 @@ def sweep(
         int, typer.Option(help="Refuse a sweep of more runs than this.", min=1)
     ] = MAX_RUNS,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+    report_html: ReportFlag = False,
 ) -> None:
     """Run many scenarios: every combination of the [sweep.grid] values times
     `replicates`, on a local Dask cluster (or --scheduler), results streamed to
@@ -531,6 +541,8 @@ def sweep(
     bar.close()
     failed = int((table["status"] != "ok").sum())
     typer.echo(f"{len(table)} runs, {failed} failed; results in {out}/")
+    if report_html:
+        _write_report(out)
     raise typer.Exit(min(failed, 125))
 
 
@@ -547,12 +559,21 @@ def report(
     """Write FOLDER/report.html: one self-contained page (scripts and data inlined) that
     opens offline: scenario, team, headline numbers, interactive POS and trajectory
     plots, a lon/lat map for geographic runs. Needs the `report` extra (Plotly)."""
+    _write_report(folder, tiles=tiles)
+
+
+def _write_report(folder: Path, *, tiles: str | None = None) -> None:
+    """FOLDER/report.html, listed in the folder's manifest (an --overwrite replaces it)."""
     from ..reports import ReportError, write_report
 
     try:
-        typer.echo(str(write_report(folder, tiles=tiles)))
+        path = write_report(folder, tiles=tiles)
     except (ReportError, ImportError) as exc:
         _fail(str(exc))
+    manifest = read_manifest(folder)
+    if manifest is not None and path.name not in manifest["files"]:
+        record_outputs(folder, [path.name], kind=manifest["kind"])
+    typer.echo(str(path))
 
 
 @app.command()
@@ -629,6 +650,7 @@ def compare(
         bool, typer.Option("--overwrite", help="Replace OUT if it already holds files.")
     ] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress lines.")] = False,
+    report_html: ReportFlag = False,
 ) -> None:
     """Run HSDS, HCDS and the baselines (lawnmower, expanding square, random walk,
     greedy) on the same team, speeds and horizon; write compare.csv, compare.png,
@@ -661,6 +683,8 @@ def compare(
     for m, (best, value, _, _) in cmp.winners().items():
         typer.echo(f"{m}: {' = '.join(best)} ({value:.6g})")
     typer.echo(f"results in {out}/")
+    if report_html:
+        _write_report(out)
 
 
 @app.command()
