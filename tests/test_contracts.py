@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 import gvsearch as gv
+from gvsearch.core._sensors import sensor_from_dict, sensor_to_dict
 
 
 def flat_dnode(r2):
@@ -203,3 +204,75 @@ def test_progress_reports_the_run_so_far():
 def test_outside_velocities_must_be_real_numbers(velocities):
     with pytest.raises(ValueError, match=r"^velocities must be an array of numbers"):
         small_simulation().step(velocities=velocities)
+
+
+@pytest.mark.parametrize(
+    "sensor",
+    [
+        gv.GaussianSensor(0.8, 0.1),
+        gv.GaussianSensor(0.7, 0.2, radius=3.0),
+        gv.GaussianSensor(0.6, 0.3, radius=2.0, shifted=True),
+        gv.QuadraticSensor(),
+        gv.QuadraticSensor(radius=4.0),
+    ],
+)
+def test_built_in_sensors_round_trip_through_their_dict(sensor):
+    data = sensor_to_dict(sensor)
+    assert json.loads(json.dumps(data)) == data
+    assert sensor_from_dict(data) == sensor
+
+
+def test_only_built_in_sensors_are_rebuilt_from_a_dict():
+    custom = sensor_to_dict(gv.CustomSensor(lambda r2: 0.5 + 0 * r2, flat_dnode))
+    assert custom == {"kind": "custom", "name": "custom"}
+    with pytest.raises(ValueError, match=r"^cannot rebuild a sensor of kind 'custom'; pass"):
+        sensor_from_dict(custom)
+    with pytest.raises(ValueError, match="kind None"):
+        sensor_from_dict({})
+
+
+def test_from_range_puts_half_the_peak_at_the_half_range():
+    s = gv.GaussianSensor.from_range(k=0.8, half_range=25.0, radius=60.0, shifted=True)
+    assert s == gv.GaussianSensor(0.8, np.log(2.0) / 625.0, 60.0, True)
+    plain = gv.GaussianSensor.from_range(k=0.8, half_range=25.0)
+    assert plain.radius is None and not plain.shifted
+    assert float(plain.effectiveness(25.0)) == pytest.approx(0.4, rel=1e-12)
+    with pytest.raises(ValueError, match=r"^half_range must be positive, got 0"):
+        gv.GaussianSensor.from_range(k=0.8, half_range=0.0)
+
+
+def test_sensor_labels_show_their_parameters():
+    assert gv.GaussianSensor(0.8, 0.125).describe() == "k=0.8, α=0.125"
+    assert gv.GaussianSensor(0.8, 0.125, radius=2.5).describe() == "k=0.8, α=0.125, R=2.5"
+    shifted = gv.GaussianSensor(0.8, 0.125, radius=2.5, shifted=True)
+    assert shifted.describe() == "k=0.8, α=0.125, R=2.5 (shifted)"
+    assert gv.QuadraticSensor().describe() == "f=-r²"
+    assert gv.QuadraticSensor(radius=3.0).describe() == "f=-r², R=3"
+    custom = gv.CustomSensor(lambda r2: 0.5 + 0 * r2, flat_dnode, name="flat")
+    assert custom.describe() == "flat"
+    assert gv.CustomSensor(lambda r2: 0.5 + 0 * r2, flat_dnode, radius=2.0).describe() == (
+        "custom, R=2"
+    )
+
+
+def test_speed_limits_of_the_laws():
+    np.testing.assert_array_equal(gv.ConstantSpeed(speed=[1.0, 2.0]).speed_limit(2), [1.0, 2.0])
+    np.testing.assert_array_equal(gv.ConstantSpeed(speed=1.5).speed_limit(3), [1.5] * 3)
+    np.testing.assert_array_equal(gv.Saturated(max_speed=0.5).speed_limit(2), [0.5, 0.5])
+    assert gv.Proportional().speed_limit(2) is None
+
+
+def test_a_law_without_its_own_describe_is_named_by_its_class():
+    class Still(gv.ControlLaw):
+        def velocity(self, positions, centroids):
+            return np.zeros_like(np.asarray(positions, dtype=float))
+
+    assert Still().describe() == {"law": "Still"}
+
+
+def test_options_replace_changes_only_what_it_names_and_validates_again():
+    opts = gv.SimulationOptions(max_time=7, target=0.01)
+    changed = opts.replace(max_time=9)
+    assert changed.max_time == 9 and changed.target == 0.01 and opts.max_time == 7
+    with pytest.raises(ValueError, match="max_time"):
+        opts.replace(max_time=-1)
