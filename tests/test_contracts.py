@@ -41,7 +41,7 @@ def rising_after(r2_turn):
     """A node function that decreases up to ``r2_turn`` and rises beyond it."""
     f_turn = 0.5 * np.exp(-r2_turn / 100)
     return lambda r2: np.where(
-        r2 <= r2_turn, 0.5 * np.exp(-r2 / 100), f_turn + (r2 - r2_turn) / 1e3
+        r2 <= r2_turn, 0.5 * np.exp(-r2 / 100), f_turn + (r2 - r2_turn) / 10
     )
 
 
@@ -143,14 +143,16 @@ def test_equal_cutoff_compares_range_limited_gaussians_only_and_exactly():
 
 
 @pytest.mark.parametrize(
-    "law",
+    "make_law",
     [
-        gv.ConstantSpeed(speed=[np.int64(1), np.float32(2.0)], slow_radius=np.int64(2)),
-        gv.Saturated(gain=np.int64(1), max_speed=[np.int64(1), np.float32(2.0)]),
-        gv.Saturated(gain=np.float32(0.5), max_speed=np.int64(3)),
+        lambda: gv.ConstantSpeed(speed=[np.int64(1), np.float32(2.0)], slow_radius=np.int64(2)),
+        lambda: gv.Saturated(gain=np.int64(1), max_speed=[np.int64(1), np.float32(2.0)]),
+        lambda: gv.Saturated(gain=np.float32(0.5), max_speed=np.int64(3)),
     ],
 )
-def test_control_parameters_are_stored_as_plain_floats(law):
+def test_control_parameters_are_stored_as_plain_floats(make_law):
+    # Built inside the test, so that the code under test (not collection) builds it.
+    law = make_law()
     described = law.describe()
     # JSON-ready and hashable: numpy scalars and lists are converted on construction.
     assert json.loads(json.dumps(described)) == {
@@ -207,16 +209,17 @@ def test_outside_velocities_must_be_real_numbers(velocities):
 
 
 @pytest.mark.parametrize(
-    "sensor",
+    "make_sensor",
     [
-        gv.GaussianSensor(0.8, 0.1),
-        gv.GaussianSensor(0.7, 0.2, radius=3.0),
-        gv.GaussianSensor(0.6, 0.3, radius=2.0, shifted=True),
-        gv.QuadraticSensor(),
-        gv.QuadraticSensor(radius=4.0),
+        lambda: gv.GaussianSensor(0.8, 0.1),
+        lambda: gv.GaussianSensor(0.7, 0.2, radius=3.0),
+        lambda: gv.GaussianSensor(0.6, 0.3, radius=2.0, shifted=True),
+        lambda: gv.QuadraticSensor(),
+        lambda: gv.QuadraticSensor(radius=4.0),
     ],
 )
-def test_built_in_sensors_round_trip_through_their_dict(sensor):
+def test_built_in_sensors_round_trip_through_their_dict(make_sensor):
+    sensor = make_sensor()
     data = sensor_to_dict(sensor)
     assert json.loads(json.dumps(data)) == data
     assert sensor_from_dict(data) == sensor
