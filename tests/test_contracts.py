@@ -7,6 +7,7 @@ comparison of cut-off values, and parameters stored as plain floats.
 """
 
 import json
+import warnings
 
 import numpy as np
 import pytest
@@ -181,10 +182,10 @@ def test_control_errors_name_the_parameter(make, message):
     assert str(err.value).startswith(message)
 
 
-def small_simulation():
+def small_simulation(**options):
     grid = gv.Grid.square(10.0, 20)
     team = [gv.GaussianSensor(0.8, a) for a in (0.6, 0.08)]
-    opts = gv.SimulationOptions(backend="numpy", target=0.01, max_time=7)
+    opts = gv.SimulationOptions(backend="numpy", target=0.01, max_time=7, **options)
     return gv.Simulation(grid, [[1.0, 1.0], [2.0, 1.5]], team, grid.uniform(), options=opts)
 
 
@@ -279,3 +280,30 @@ def test_options_replace_changes_only_what_it_names_and_validates_again():
     assert changed.max_time == 9 and changed.target == 0.01 and opts.max_time == 7
     with pytest.raises(ValueError, match="max_time"):
         opts.replace(max_time=-1)
+
+
+def test_outside_velocities_are_capped_only_above_the_speed_limit():
+    sim = small_simulation(control=gv.Saturated(0.5, max_speed=0.25))
+    before = sim.positions.copy()
+    # Agent 0 at twice the limit (and under 1), agent 1 under it.
+    sim.step(velocities=[[0.5, 0.0], [0.0, 0.1]])
+    np.testing.assert_allclose(
+        sim.positions - before, sim.options.dt * np.array([[0.25, 0], [0, 0.1]])
+    )
+    # Standing still is allowed and divides by nothing.
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        sim.step(velocities=np.zeros((2, 2)))
+    with pytest.raises(ValueError, match=r"^velocities must be finite$"):
+        sim.step(velocities=[[np.nan, 0.0], [0.0, 0.0]])
+
+
+def test_a_sensor_without_its_own_label_is_named_by_its_class():
+    class Flat(gv.Sensor):
+        def node(self, r2):
+            return np.full(np.shape(r2), 0.5)
+
+        def dnode_dr2(self, r2):
+            return np.zeros(np.shape(r2))
+
+    assert Flat().describe() == "Flat"
