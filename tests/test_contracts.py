@@ -307,3 +307,16 @@ def test_a_sensor_without_its_own_label_is_named_by_its_class():
             return np.zeros(np.shape(r2))
 
     assert Flat().describe() == "Flat"
+
+
+def test_a_team_that_cannot_search_is_told_why():
+    from gvsearch.core._team import check_can_search
+
+    team = [gv.GaussianSensor(0.8, 0.1), gv.QuadraticSensor(), gv.QuadraticSensor(radius=2.0)]
+    with pytest.raises(ValueError) as err:
+        check_can_search(team)
+    assert str(err.value) == (
+        "sensors [1, 2] cannot search: their node function is not a detection "
+        "probability (QuadraticSensor only deploys)"
+    )
+    check_can_search(team[:1])
