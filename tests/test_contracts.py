@@ -264,6 +264,10 @@ def test_speed_limits_of_the_laws():
     np.testing.assert_array_equal(gv.ConstantSpeed(speed=1.5).speed_limit(3), [1.5] * 3)
     np.testing.assert_array_equal(gv.Saturated(max_speed=0.5).speed_limit(2), [0.5, 0.5])
     assert gv.Proportional().speed_limit(2) is None
+    with pytest.raises(ValueError, match=r"^speed has 2 values for 3 agents$"):
+        gv.ConstantSpeed(speed=[1.0, 2.0]).speed_limit(3)
+    with pytest.raises(ValueError, match=r"^max_speed has 2 values for 3 agents$"):
+        gv.Saturated(max_speed=[1.0, 2.0]).speed_limit(3)
 
 
 def test_a_law_without_its_own_describe_is_named_by_its_class():
