@@ -128,3 +128,10 @@ def test_constant_speed_keeps_full_speed_outside_any_slow_radius():
     np.testing.assert_allclose(u, [[-1.0, 0.0]])
     u = law.velocity([[0.25, 0.0]], [[0.0, 0.0]])
     np.testing.assert_allclose(u, [[-0.5, 0.0]])
+
+
+def test_saturated_leaves_agents_under_their_limit_alone():
+    # One agent far below its limit, one far above: only the second is scaled.
+    law = gv.Saturated(0.5, max_speed=[1.0, 0.1])
+    u = law.velocity([[0.4, 0.0], [0.0, 4.0]], [[0.0, 0.0], [0.0, 0.0]])
+    np.testing.assert_allclose(u, [[-0.2, 0.0], [0.0, -0.1]])
