@@ -404,7 +404,7 @@ def export(
         bool, typer.Option("--overwrite", help="Replace an earlier export in OUT.")
     ] = False,
 ) -> None:
-    """Write each agent's path as a mission: one file per agent (agent_<i>.<ext>), a
+    """Write each agent's path as a mission: one file per agent (`agent_<i>.<ext>`), a
     team file where the format has one, and export.json listing them.
 
     Paths are thinned (Douglas–Peucker, --tolerance) keeping every search point and
@@ -768,7 +768,7 @@ def ros2(
         float, typer.Option(help="Wall-clock seconds each time instant lasts at least.", min=0)
     ] = 0.0,
 ) -> None:
-    """Run robots of SCENARIO as ROS 2 nodes, one per robot, namespaced /robot_<i>/.
+    """Run robots of SCENARIO as ROS 2 nodes, one per robot, namespaced `/robot_<i>/`.
 
     Each publishes pose (PoseStamped), path (nav_msgs/Path), state and search events
     and listens to its peers'. Needs the ros extra: pip install "gvsearch[ros]".
