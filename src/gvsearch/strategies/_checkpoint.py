@@ -23,9 +23,10 @@ from ..core._sensors import sensor_to_dict
 if TYPE_CHECKING:
     from ._simulation import Simulation
 
-__all__ = ["read_checkpoint", "signature", "write_checkpoint"]
+__all__ = ["RECORDS", "read_checkpoint", "signature", "write_checkpoint"]
 
-_RECORDS = (
+#: What a simulation records at every time instant (and a checkpoint saves).
+RECORDS = (
     "time",
     "positions",
     "centroids",
@@ -64,7 +65,7 @@ def _start_digest(sim: Simulation) -> str:
 
 def write_checkpoint(sim: Simulation, path: str | os.PathLike[str]) -> Path:
     """Write ``sim``'s state to ``path`` atomically; returns the path."""
-    rec = {f"rec_{k}": np.asarray(sim.records[k]) for k in _RECORDS}
+    rec = {f"rec_{k}": np.asarray(sim.records[k]) for k in RECORDS}
     state = {f"strategy_{k}": np.asarray(v) for k, v in sim.state.items()}
     arrays = {
         "signature": np.array(signature(sim)),
@@ -145,7 +146,7 @@ def read_checkpoint(sim: Simulation, path: str | os.PathLike[str]) -> None:
     sim.phi = np.ascontiguousarray(state["phi"], dtype=np.float64)
     sim.snap_time = state["snap_time"].astype(np.float64).tolist()
     sim.snaps = list(state["snaps"].astype(np.float32))
-    sim.records = {k: list(state[f"rec_{k}"]) for k in _RECORDS}
+    sim.records = {k: list(state[f"rec_{k}"]) for k in RECORDS}
     sim.records["time"] = [float(x) for x in sim.records["time"]]
     sim.records["searched"] = [bool(x) for x in sim.records["searched"]]
     sim.state = {k[len("strategy_") :]: v for k, v in state.items() if k.startswith("strategy_")}

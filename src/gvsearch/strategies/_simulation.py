@@ -25,7 +25,7 @@ from ..core._team import Team, Workspace, check_can_search
 from ..results._result import SearchResult
 from ..space._domain import Domain, as_domain
 from ..space._grid import Grid, available_memory
-from ._checkpoint import read_checkpoint, write_checkpoint
+from ._checkpoint import RECORDS, read_checkpoint, write_checkpoint
 from ._control import ControlLaw
 from ._options import SavePhi, SimulationOptions
 from ._strategy import Strategy
@@ -233,7 +233,7 @@ class Simulation:
         self.phi = phi
         self.steps = 0
         self.steps_since_search = 0
-        self.records: dict[str, list[Any]] = {k: [] for k in _RECORDED}
+        self.records: dict[str, list[Any]] = {k: [] for k in RECORDS}
         self.snap_time: list[float] = [0.0]
         self.snaps: list[NDArray[np.float32]] = [phi.astype(np.float32)]
         self._targets_of: PassResult | None = None
@@ -472,15 +472,3 @@ class Simulation:
             settings=self.settings,
             removed=np.stack(rec["removed"]),
         )
-
-
-_RECORDED = (
-    "time",
-    "positions",
-    "centroids",
-    "mass",
-    "mean_uncertainty",
-    "searched",
-    "objective",
-    "removed",
-)
