@@ -462,3 +462,24 @@ def test_sweep_summaries_count_censored_runs_at_their_horizon():
     t90 = rows.loc["t90"]
     assert (t90["count"], t90["reached"]) == (3, 1)
     assert t90["mean"] == pytest.approx((5 + 60 + 20) / 3)
+
+
+def test_compare_follows_the_output_folder_rules(tmp_path):
+    from gvsearch._io import OutputError
+
+    path = tmp_path / "s.toml"
+    path.write_text(SCENARIO)
+    theirs = tmp_path / "theirs"
+    theirs.mkdir()
+    (theirs / "notes.txt").write_text("mine")
+    with pytest.raises(OutputError, match="did not write"):
+        compare(path, theirs, strategies=["hcds"], horizon=3)
+    assert sorted(p.name for p in theirs.iterdir()) == ["notes.txt"]
+    out = tmp_path / "cmp"
+    compare(path, out, strategies=["hcds"], horizon=3)
+    with pytest.raises(FileExistsError, match="pass --overwrite"):
+        compare(path, out, strategies=["hcds"], horizon=3)
+    (out / "notes.txt").write_text("mine")
+    compare(path, out, strategies=["hcds"], horizon=3, overwrite=True)
+    assert (out / "notes.txt").read_text() == "mine"  # a user's file survives --overwrite
+    assert json.loads((out / ".gvsearch-manifest.json").read_text())["kind"] == "compare"

@@ -162,11 +162,10 @@ def record_outputs(folder: str | os.PathLike[str], names: Iterable[str], *, kind
 
 
 def _listing(folder: Path) -> list[str]:
-    return [
-        p.relative_to(folder).as_posix()
-        for p in folder.rglob("*")
-        if not p.is_dir() and p.name != MANIFEST
-    ]
+    # Every file but the folder's own manifest: the manifests of gvsearch folders
+    # nested inside (a comparison's run folders) are files gvsearch wrote too.
+    names = (p.relative_to(folder).as_posix() for p in folder.rglob("*") if not p.is_dir())
+    return [n for n in names if n != MANIFEST]
 
 
 # ---------------------------------------------------------------------- checks

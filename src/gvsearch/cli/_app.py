@@ -676,8 +676,8 @@ def compare(
         )
     except ScenarioError as exc:
         _fail(f"{scenario}:\n{exc}", code=2)
-    except FileExistsError as exc:
-        _fail(f"{exc.args[0].replace('pass overwrite', 'pass --overwrite')}")
+    except (FileExistsError, OutputError) as exc:
+        _fail(str(exc))
     except ValueError as exc:
         _fail(str(exc), code=2)
     for m, (best, value, _, _) in cmp.winners().items():

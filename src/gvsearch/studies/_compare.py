@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .._io import atomic_directory
+from .._io import atomic_directory, output_lock, prepare_output
 from ..results._result import SearchResult
 from ..runs._outputs import write_run
 from ..scenarios._scenario import Scenario, from_dict, load_scenario
@@ -248,7 +248,11 @@ def compare(
     ValueError
         On a bad argument, or a scenario without a speed limit and no ``speed``.
     FileExistsError
-        If ``out`` holds files and ``overwrite`` is False.
+        If ``out`` holds an earlier comparison and ``overwrite`` is False.
+    OutputError
+        If ``out`` is a folder gvsearch may not write (see
+        :func:`gvsearch._io.prepare_output`): the working folder or a parent, a link,
+        a file, a folder holding files gvsearch did not write.
     """
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     names = _strategy_names(strategies)
@@ -259,10 +263,8 @@ def compare(
     t_end = sc.strategy.max_time if horizon is None else horizon
     if not (isinstance(t_end, int | float) and 0 < t_end < math.inf):
         raise ValueError(f"horizon must be a positive number, got {horizon!r}")
-    if out is not None and not overwrite:
-        p = Path(out)
-        if p.exists() and (not p.is_dir() or any(p.iterdir())):
-            raise FileExistsError(f"{out} exists and is not empty; pass overwrite to replace it")
+    # The rules of every gvsearch output folder, checked before any work.
+    target = None if out is None else prepare_output(out, overwrite=overwrite, kind="compare")
     n_agents = len(sc.agent_list())
     base = _with_speed(sc.resolved().model_dump(mode="json"), speed, n_agents)
     limit = from_dict(base, base_dir=sc._base_dir).control_law().speed_limit(n_agents)
@@ -294,8 +296,11 @@ def compare(
         area=float(grid.n_cells * grid.cell_volume),
         prior=np.asarray(sc.initial_density(), dtype=np.float64),
     )
-    if out is not None:
-        with atomic_directory(out, overwrite=overwrite) as tmp:
+    if target is not None:
+        with (
+            output_lock(target),
+            atomic_directory(target, overwrite=overwrite, kind="compare") as tmp,
+        ):
             _write_csv(tmp / "compare.csv", cmp.rows())
             (tmp / "compare.md").write_text(_markdown(cmp, sc, speed), encoding="utf-8")
             plot_comparison(cmp, tmp / "compare.png")
