@@ -36,6 +36,13 @@ def _broadcast(name: str, value: float | tuple[float, ...], n: int) -> NDArray[n
     return arr
 
 
+def cap_speed(u: NDArray[np.float64], vmax: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Velocities ``u`` (n_agents, n_dims) scaled down to norm ``vmax`` where longer."""
+    speed = np.linalg.norm(u, axis=1)
+    scale = np.where(speed > vmax, vmax / np.where(speed > 0, speed, 1.0), 1.0)
+    return u * scale[:, None]
+
+
 class ControlLaw(ABC):
     """A feedback law ``u = u(p - C)``, evaluated for all agents at once."""
 
@@ -98,10 +105,7 @@ class Saturated(ControlLaw):
 
     def velocity(self, positions: ArrayLike, centroids: ArrayLike) -> NDArray[np.float64]:
         u = -self.gain * (np.asarray(positions) - np.asarray(centroids))
-        vmax = _broadcast("max_speed", self.max_speed, u.shape[0])
-        speed = np.linalg.norm(u, axis=1)
-        scale = np.where(speed > vmax, vmax / np.where(speed > 0, speed, 1.0), 1.0)
-        return u * scale[:, None]
+        return cap_speed(u, _broadcast("max_speed", self.max_speed, u.shape[0]))
 
     def describe(self) -> dict[str, object]:
         return {"law": "saturated", "gain": self.gain, "max_speed": self.max_speed}

@@ -26,7 +26,7 @@ from ..results._result import SearchResult
 from ..space._domain import Domain, as_domain
 from ..space._grid import Grid, available_memory
 from ._checkpoint import RECORDS, read_checkpoint, write_checkpoint
-from ._control import ControlLaw
+from ._control import ControlLaw, cap_speed
 from ._options import SavePhi, SimulationOptions
 from ._strategy import Strategy
 
@@ -375,9 +375,7 @@ class Simulation:
         vmax = self.control.speed_limit(self.pos.shape[0])
         if vmax is not None:
             # An outside policy drives the same vehicles: the control law's speed limits hold.
-            speed = np.linalg.norm(u, axis=1)
-            scale = np.where(speed > vmax, vmax / np.where(speed > 0, speed, 1.0), 1.0)
-            u = u * scale[:, None]
+            u = cap_speed(u, vmax)
         return u
 
     def step(self, velocities: ArrayLike | None = None) -> None:
