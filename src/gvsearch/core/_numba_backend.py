@@ -26,10 +26,18 @@ def _read_only(a: NDArray, shape: tuple[int, ...]) -> NDArray:
     return view
 
 
-_NOTHING = _read_only(np.zeros((1, 1, 1)), (1, 1, 1))
 _NO_OUTPUT = np.zeros((1, 1, 1))  # never written: the kernel writes it only when searching
-_NO_MASK = _read_only(np.zeros((1, 1, 1), dtype=np.uint8), (1, 1, 1))
 _FLAT = _read_only(np.zeros(1), (1,))
+
+
+@lru_cache(maxsize=4)
+def _stand_ins(n_row: int) -> tuple[NDArray[np.float64], NDArray[np.uint8]]:
+    # The kernel's row loops read a density and a mask unconditionally: without them,
+    # they read a row of zeros and a row of ones.
+    return (
+        _read_only(np.zeros(n_row), (1, 1, n_row)),
+        _read_only(np.ones(n_row, dtype=np.uint8), (1, 1, n_row)),
+    )
 
 
 @lru_cache(maxsize=16)
@@ -57,12 +65,11 @@ def numba_pass(
     from ._numba_kernel import fused_pass, fused_pass_serial
 
     n, d = pos.shape
-    shape3 = grid.shape + (1,) * (3 - d)
-    if d == 3:
-        pos3 = np.ascontiguousarray(pos)
-    else:
-        pos3 = np.zeros((n, 3))
-        pos3[:, :d] = pos
+    # The kernel's grid is 3-D with its last axis contiguous: a 2-D grid gets a unit
+    # axis in front, so that its rows stay the kernel's rows.
+    shape3 = (1,) * (3 - d) + grid.shape
+    pos3 = np.zeros((n, 3))
+    pos3[:, 3 - d :] = pos
     assert team.compiled is not None  # the registry sends only compiled teams here
     if ws is None:
         ws = Workspace(grid)
@@ -70,17 +77,18 @@ def numba_pass(
     value = ws.value.reshape(shape3)
     has_phi = phi is not None
     searching = do_search and has_phi
-    phi3 = _NOTHING if phi is None else _read_only(phi, shape3)
+    tile = _sizes((1,) * (3 - d) + (config.TILE_2D if d == 2 else config.TILE_3D))
+    block = _sizes((1,) * (3 - d) + (config.BLOCK_2D if d == 2 else config.BLOCK_3D))
+    no_phi, no_mask = _stand_ins(int(tile[2]))
+    phi3 = no_phi if phi is None else _read_only(phi, shape3)
     phi_out = ws.phi_out(phi).reshape(shape3) if do_search and phi is not None else _NO_OUTPUT
     # A bool array is already 0/1 bytes: reading it as uint8 copies nothing.
     mask3 = (
-        _NO_MASK
+        no_mask
         if mask is None
         else _read_only(np.asarray(mask, dtype=np.bool_).view(np.uint8), shape3)
     )
-    tile = _sizes(config.TILE_2D if d == 2 else config.TILE_3D)
-    block = _sizes(config.BLOCK_2D if d == 2 else config.BLOCK_3D)
-    geom = (*grid.axes, _FLAT)[:3] + (tile, block, d == 2)
+    geom = (*(_FLAT,) * (3 - d), *grid.axes, tile, block)
     fields = (phi3, labels, value, phi_out, mask3)
     flags = (team.log_space, has_phi, searching, mask is not None)
     if grid.n_cells < config.PARALLEL_MIN_CELLS:
@@ -101,6 +109,6 @@ def numba_pass(
         value.reshape(grid.shape),
         out_phi,
         s0,
-        np.ascontiguousarray(s1[:, :d]),
+        np.ascontiguousarray(s1[:, 3 - d :]),
         float(h_sum),
     )

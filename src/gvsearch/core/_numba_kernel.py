@@ -14,12 +14,22 @@ only the agents whose upper bound reaches the best lower bound are candidates. T
 bounds use the same floating-point expressions as the per-cell values, and rounding is
 monotone, so pruning never changes a label.
 
+Each tile runs in three phases over small tile-shaped buffers, each a loop the compiler
+turns into SIMD code: *rank* (per candidate, every cell of the tile: the best score,
+its candidate and its value), *label* (per cell: write label, value and searched
+density; keep the weights) and *sum* (per candidate, a masked reduction of the
+weights over the whole tile). The sums are the only code compiled with reassociation
+(``fastmath={"reassoc"}``): that lets the compiler vectorize a floating-point sum, and
+changes centroids only by rounding; ranking and labelling are compiled exactly.
+
+The grid is always 3-D to the kernel, with the last axis contiguous in memory: a 2-D
+grid is padded *in front* (shape ``(1, nx, ny)``, every coordinate on the new axis 0),
+so that its rows are the grid's own long rows. Adding the padded axis's ``0.0`` first
+to a squared distance is exact, so the results are bit-identical to the unpadded ones.
+
 The domain's cell mask is summarized per block and per tile: a tile wholly outside is
 filled with :data:`OUTSIDE` without looking at any agent, a tile wholly inside runs
 exactly as without a mask, and only tiles that straddle the boundary test each cell.
-
-2-D grids run through the 3-D kernel with one layer of cells and a zero z coordinate:
-adding ``0.0`` to a squared distance is exact, so the results are bit-identical.
 """
 
 from __future__ import annotations
@@ -33,8 +43,9 @@ from ._sensors import KIND_GAUSSIAN, KIND_QUADRATIC
 from ._team import OUTSIDE, UNREACHED
 
 _NEG_INF = -math.inf
-# Below this log f, exp(log f) is computed directly (see _row): e^-700 is far above the
-# smallest normal double (about e^-708), so both split factors stay normal above it.
+# Below this log f the value is exp(log f) itself, not the product of its two split
+# factors (see _rank): e^-700 is far above the smallest normal double (about e^-708),
+# so both factors stay normal above it.
 _SPLIT_MIN = -700.0
 
 
@@ -46,14 +57,6 @@ def _score(kind, a, b, r2, log_space):
     if log_space:
         return a - b * r2
     return math.exp(a - b * r2)
-
-
-@numba.njit(cache=True, inline="always")
-def _weight_factor(kind, b, value):
-    # -df/d(r^2): 1 for the quadratic node function, alpha * f for Gaussian sensors.
-    if kind == KIND_GAUSSIAN:
-        return b * value
-    return 1.0
 
 
 # Not inlined: it runs once per tile, not per cell, and inlining its two call sites
@@ -111,103 +114,224 @@ def _count_inside(mask, x0, x1, y0, y1, z0, z1):
 
 
 @numba.njit(cache=True)
-def _fill_outside(fields, do_search, x0, x1, y0, y1, z0, z1):
-    """Label a box of cells wholly outside the mask (their density passes through)."""
+def _fill(fields, do_search, label, x0, x1, y0, y1, z0, z1):
+    """Give a box of cells one of the negative labels (their density passes through)."""
     phi, labels, value, phi_out, _ = fields
     for ix in range(x0, x1):
         for iy in range(y0, y1):
             for iz in range(z0, z1):
-                labels[ix, iy, iz] = OUTSIDE
+                labels[ix, iy, iz] = label
                 value[ix, iy, iz] = 0.0
                 if do_search:
                     phi_out[ix, iy, iz] = phi[ix, iy, iz]
 
 
+# How a candidate's node function is evaluated on a tile (see _node).
+_QUADRATIC = 0  # f = -r^2, ranked as is
+_SPLIT = 1  # Gaussian in log space: ranked by log f, f = exp(row offset) * exp(in-row offset)
+_LOG = 2  # Gaussian in log space where f may be subnormal: ranked by log f, f = exp(log f)
+_LINEAR = 3  # Gaussian in a team that cannot rank in log space: ranked by f = exp(log f)
+
+
+@numba.njit(cache=True)
+def _tile_mode(kind, log_space, a, b, px, py, pz, box):
+    """How a candidate's node function is evaluated on a tile (see _node)."""
+    if kind == KIND_QUADRATIC:
+        return _QUADRATIC
+    if not log_space:
+        return _LINEAR
+    # The smallest log f on the tile, at its farthest corner from the agent.
+    ex = max(abs(px - box[0]), abs(box[1] - px))
+    ey = max(abs(py - box[2]), abs(box[3] - py))
+    ez = max(abs(pz - box[4]), abs(box[5] - pz))
+    return _SPLIT if a - b * (ex * ex + ey * ey + ez * ez) >= _SPLIT_MIN else _LOG
+
+
 @numba.njit(cache=True, inline="always")
-def _row(ix, iy, z0, qx, qy, qrow, planar, cand, fields, flags, scratch):
-    """Label one row of cells (along y for 2-D grids, along z for 3-D) from its tile's
-    candidates; returns the row's sum of ``phi * f_best``. ``qrow`` holds the row's
-    cell-centre coordinates.
+def _node(mode, a, b, r2, eb, er, fe):
+    """(score, f) of one candidate at one cell.
 
-    Candidates come in increasing index order and only a strictly better score
-    replaces the best, so ties go to the lowest index. The inner loop runs over the
-    row's cells, which the compiler turns into SIMD code.
-
-    In log space (all sensors Gaussian) the winner's value is not ``exp(best)`` but
-    ``exp(a - b * base) * erow[m, k]``, the node function split into the row's fixed
-    offset and the in-row offset: ``nt`` exps per row instead of one per cell, with
-    ``erow`` computed once per tile. Both factors are normal numbers wherever
-    ``best >= _SPLIT_MIN``; below it, where the product could lose precision to
-    subnormals, the value is ``exp(best)`` itself.
-
-    ``cand`` is the tile's candidates (count, indices, x, y, z, kind, a, b, r^2 max),
-    ``fields`` the grid arrays (phi, labels, value, phi_out, mask), ``flags``
-    (log_space, want_moments, do_search, check_mask: whether this tile straddles the
-    mask's boundary) and ``scratch`` the per-candidate sums, row buffers and the
-    split factors (``ebase`` per candidate, ``erow`` per candidate and row cell).
+    The value of a quadratic sensor is ``-r^2``; of a Gaussian one in log space
+    ``eb * er``, the node function split into the row's fixed offset ``exp(a - b *
+    base)`` and the in-row offset ``exp(-b * d^2)``: one exp per candidate and row
+    instead of one per cell. Both factors are normal numbers wherever the score is at
+    least ``_SPLIT_MIN``, which :func:`_tile_mode` checks; elsewhere (and without log
+    space) ``fe``, ``exp(a - b * r^2)`` computed beforehand, is the value. Every
+    operand is computed and the mode, the same for the whole row, only selects: the
+    row loops then compile to SIMD code with no call inside.
     """
-    nt, tidx, cx, cy, cz, ck, ca, cb, cr = cand
-    phi, labels, value, phi_out, mask = fields
-    log_space, want_moments, do_search, check_mask = flags
-    acc0, acc1, best, slot, ebase, erow = scratch
-    n_row = qrow.size
-    for k in range(n_row):
-        best[k] = _NEG_INF
-        slot[k] = -1
-    for m in range(nt):
-        ex = qx - cx[m]
-        base = ex * ex
-        if not planar:
-            ey = qy - cy[m]
-            base += ey * ey
-        am = ca[m]
-        bm = cb[m]
-        rm = cr[m]
-        km = ck[m]
-        if log_space:
-            ebase[m] = math.exp(am - bm * base)
-        for k in range(n_row):
-            d = qrow[k] - (cy[m] if planar else cz[m])
-            r2 = base + d * d
-            sc = _score(km, am, bm, r2, log_space)
-            if r2 <= rm and sc > best[k]:
-                best[k] = sc
-                slot[k] = m
+    quadratic = mode == _QUADRATIC
+    sc = -r2 if quadratic else (fe if mode == _LINEAR else a - b * r2)
+    f = -r2 if quadratic else (eb * er if mode == _SPLIT else fe)
+    return sc, f
+
+
+assert UNREACHED == OUTSIDE + 1  # _label counts on it
+
+
+@numba.njit(cache=True, inline="always")
+def _label(agent, own, inside):
+    # agent if own, else UNREACHED inside the mask and OUTSIDE outside it. Arithmetic,
+    # not a selection: the compiler turned nested selections into two masked stores.
+    return OUTSIDE + np.int64(inside) + np.int64(own) * (agent - UNREACHED)
+
+
+@numba.njit(cache=True, fastmath={"reassoc"})
+def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, qx, qy, az, bz0, c_agent, c_mode,
+          c_base, c_eb, pos, kind, pa, pb, r2max, erow, phi, labels, value, phi_out, mask,
+          want_moments, do_search, has_mask, best, slot, fval, w, fe, s0, s1):  # fmt: skip
+    """Label the rows of one block from their candidates; adds each candidate's
+    centroid sums into ``s0`` and ``s1`` and returns the removed uncertainty.
+
+    Row ``r < n_seg`` starts at ``seg_lo[r]`` in the flat grid arrays and holds
+    ``seg_n[r]`` cells along the contiguous axis from ``seg_z0[r]``; its fixed
+    coordinates are ``qx[r]`` and ``qy[r]``. Its ``count[r]`` candidates are entries
+    ``seg_first[r]`` on of the candidate arrays: agent, mode (see _node), squared
+    distance along the fixed axes and split factor. ``erow[j, iz - bz0]`` is agent
+    ``j``'s in-row split factor. The team's arrays follow, the flat grid arrays (phi,
+    labels, value, phi_out, mask), the flags, the two rankings (best, slot, fval), the
+    weights ``w``, the exact values ``fe`` and the sums. One call per block, not per
+    tile: numba updates the reference count of each array argument, atomically.
+
+    Compiled with reassociation (fastmath={"reassoc"}): that lets the compiler
+    vectorize the floating-point sums, and changes them only by rounding. Distances stay
+    exact: ``base`` comes from _sweep_chunk, compiled without it, through memory, so
+    ``base + d * d`` has no chain of additions to reorder, and scores and values
+    involve no sums. So labels are exactly those of the numpy reference.
+
+    Why the code looks the way it does (each was measured on this project's AMD Zen
+    machine): the row loops are written out here, not in helpers that take arrays
+    (numba updates reference counts, atomically, for arrays passed into an inlined
+    helper or unpacked from a tuple, which cost more than a row of cells); indices
+    are unsigned (numba's negative-index wraparound keeps loops from vectorizing);
+    every operand is loaded before a selection (the compiler otherwise emits masked
+    loads and stores, slow on Zen); the ranking reads one of its two buffers and
+    writes the other for the same reason.
+    """
     removed = 0.0
-    for k in range(n_row):
-        iyk = iy + k if planar else iy
-        izk = z0 if planar else z0 + k
-        m = slot[k]
-        outside = check_mask and mask[ix, iyk, izk] == 0
-        if m < 0 or outside:
-            labels[ix, iyk, izk] = OUTSIDE if outside else UNREACHED
-            value[ix, iyk, izk] = 0.0
-            if do_search:
-                phi_out[ix, iyk, izk] = phi[ix, iyk, izk]
+    zero = np.uint64(0)
+    for r in range(n_seg):
+        lo = np.uint64(seg_lo[r])
+        uz0 = np.uint64(seg_z0[r])
+        ez = np.uint64(seg_z0[r] - bz0)
+        n = seg_n[r]
+        first = seg_first[r]
+        # A row without a density, a search or a mask reads and writes the stand-ins
+        # of _sweep_chunk (offset 0), so that the loops never branch on them.
+        po = lo if want_moments else zero
+        oo = lo if do_search else zero
+        mo = lo if has_mask else zero
+        nr = count[r]
+        for m in range(max(nr, 1)):
+            j = c_agent[first + m]
+            md = c_mode[first + m]
+            am, bm, cz, bs, e = pa[j], pb[j], pos[j, 2], c_base[first + m], c_eb[first + m]
+            # A row without candidates (in a masked tile) takes the one-candidate path
+            # with an agent that reaches nowhere.
+            rm = r2max[j] if nr > 0 else -1.0
+            if md == _LOG or md == _LINEAR:
+                for i in range(n):
+                    d = az[uz0 + np.uint64(i)] - cz
+                    fe[i] = math.exp(am - bm * (bs + d * d))
+            if nr <= 1:
+                # One candidate: label, value, search update and sums in one loop.
+                a0 = 0.0
+                a1 = 0.0
+                for i in range(n):
+                    k = np.uint64(i)
+                    d = az[uz0 + k] - cz
+                    r2 = bs + d * d
+                    _, f = _node(md, am, bm, r2, e, erow[j, ez + k], fe[k])
+                    inside = mask[mo + k] != 0
+                    own = (r2 <= rm) & inside
+                    labels[lo + k] = _label(j, own, inside)
+                    f = f if own else 0.0
+                    value[lo + k] = f
+                    rho = phi[po + k]
+                    rem = rho * f
+                    removed += rem
+                    after = rho - rem
+                    phi_out[oo + k] = after
+                    rho = after if do_search else rho
+                    # The weight rho for a quadratic sensor, rho * f for a Gaussian
+                    # one (whose factor alpha is applied below).
+                    v = rho if md == _QUADRATIC else rho * f
+                    v = v if own else 0.0
+                    a0 += v
+                    a1 += v * d
+                if want_moments and nr == 1:
+                    g = pb[j] if kind[j] == KIND_GAUSSIAN else 1.0
+                    s0[j] += g * a0
+                    s1[j, 0] += g * a0 * (qx[r] - pos[j, 0])
+                    s1[j, 1] += g * a0 * (qy[r] - pos[j, 1])
+                    s1[j, 2] += g * a1
+                continue
+            # Rank candidate m: ranking m % 2 is the better of ranking (m + 1) % 2 and
+            # the candidate (for m = 0, of nothing). Candidates come in increasing
+            # index order and only a strictly better score replaces the best, so ties
+            # go to the lowest index.
+            src, dst = (m + 1) % 2, m % 2
+            for i in range(n):
+                k = np.uint64(i)
+                d = az[uz0 + k] - cz
+                r2 = bs + d * d
+                sc, f = _node(md, am, bm, r2, e, erow[j, ez + k], fe[k])
+                sc = sc if r2 <= rm else _NEG_INF
+                b0, s_prev, f_prev = best[src, k], slot[src, k], fval[src, k]
+                b0 = _NEG_INF if m == 0 else b0
+                s_prev = -1 if m == 0 else s_prev
+                f_prev = 0.0 if m == 0 else f_prev
+                better = sc > b0
+                best[dst, k] = sc if better else b0
+                slot[dst, k] = m if better else s_prev
+                fval[dst, k] = f if better else f_prev
+        if nr <= 1:
             continue
-        labels[ix, iyk, izk] = tidx[m]
-        f = best[k]
-        if log_space:
-            f = ebase[m] * erow[m, k] if f >= _SPLIT_MIN else math.exp(f)
-        value[ix, iyk, izk] = f
-        if not (want_moments or do_search):
+        p = (nr - 1) % 2
+        for i in range(n):
+            k = np.uint64(i)
+            m = slot[p, k]
+            inside = mask[mo + k] != 0
+            labels[lo + k] = _label(c_agent[first + max(m, 0)], (m >= 0) & inside, inside)
+            slot[p, k] = m if inside else -1
+            f = fval[p, k]
+            f = f if inside else 0.0
+            value[lo + k] = f
+            fval[p, k] = f
+            rho = phi[po + k]
+            rem = rho * f
+            removed += rem
+            after = rho - rem
+            phi_out[oo + k] = after
+            w[k] = after if do_search else rho
+        if not want_moments:
             continue
-        rho = phi[ix, iyk, izk]
-        rem = rho * f
-        removed += rem
-        if do_search:
-            rho = rho - rem
-            phi_out[ix, iyk, izk] = rho
-        if want_moments:
-            w = rho * _weight_factor(ck[m], cb[m], f)
-            acc0[m] += w
-            acc1[m, 0] += w * (qx - cx[m])
-            if planar:
-                acc1[m, 1] += w * (qrow[k] - cy[m])
-            else:
-                acc1[m, 1] += w * (qy - cy[m])
-                acc1[m, 2] += w * (qrow[k] - cz[m])
+        for m in range(nr):
+            j = c_agent[first + m]
+            gauss = kind[j] == KIND_GAUSSIAN
+            cz = pos[j, 2]
+            a0 = 0.0
+            a1 = 0.0
+            for i in range(n):
+                k = np.uint64(i)
+                v = w[k] * fval[p, k] if gauss else w[k]
+                v = v if slot[p, k] == m else 0.0
+                a0 += v
+                a1 += v * (az[uz0 + k] - cz)
+            g = pb[j] if gauss else 1.0
+            s0[j] += g * a0
+            s1[j, 0] += g * a0 * (qx[r] - pos[j, 0])
+            s1[j, 1] += g * a0 * (qy[r] - pos[j, 1])
+            s1[j, 2] += g * a1
     return removed
+
+
+@numba.njit(cache=True)
+def _grown(a, size, used):
+    """``a`` copied into a new array of ``size`` entries (the first ``used`` kept)."""
+    out = np.empty(size, dtype=a.dtype)
+    out[:used] = a[:used]
+    return out
 
 
 @numba.njit(cache=True)
@@ -215,13 +339,17 @@ def _sweep_chunk(c, n_chunks, geom, team, fields, flags, s0, s1):
     """Sweep the blocks ``c, c + n_chunks, ...`` of the grid; returns their sum of
     ``phi * f_best`` and adds each agent's centroid sums into ``s0`` and ``s1``.
 
-    ``geom`` is (ax, ay, az, tile, block, planar), ``team`` (pos, kind, pa, pb, r2max),
+    ``geom`` is (ax, ay, az, tile, block), ``team`` (pos, kind, pa, pb, r2max),
     ``fields`` (phi, labels, value, phi_out, mask) and ``flags`` (log_space,
     want_moments, do_search, has_mask), as :func:`fused_pass` documents them.
+
+    Per tile, the candidates of the tile; per row of a tile with several, the
+    candidates of the row (fewer near cell boundaries, and a single one takes the
+    fast path); then :func:`_tile` labels the rows.
     """
-    ax, ay, az, tile, block, planar = geom
+    ax, ay, az, tile, block = geom
     pos, kind, pa, pb, r2max = team
-    mask = fields[4]
+    phi, labels, value, phi_out, mask = fields
     log_space, want_moments, do_search, has_mask = flags
     n_agents = pos.shape[0]
     nx, ny, nz = ax.size, ay.size, az.size
@@ -232,23 +360,39 @@ def _sweep_chunk(c, n_chunks, geom, team, fields, flags, s0, s1):
     everyone = np.arange(n_agents)
     bidx = np.empty(n_agents, dtype=np.int64)
     tidx = np.empty(n_agents, dtype=np.int64)
+    ridx = np.empty(n_agents, dtype=np.int64)
     ub = np.empty(n_agents)
-    cx = np.empty(n_agents)
-    cy = np.empty(n_agents)
-    cz = np.empty(n_agents)
-    ck = np.empty(n_agents, dtype=np.int64)
-    ca = np.empty(n_agents)
-    cb = np.empty(n_agents)
-    cr = np.empty(n_agents)
     box = np.empty(6)
-    acc0 = np.empty(n_agents)
-    acc1 = np.empty((n_agents, 3))
-    n_row = max(tile[1], tile[2])
-    rbest = np.empty(n_row)
-    rslot = np.empty(n_row, dtype=np.int64)
-    ebase = np.empty(n_agents)
-    erow = np.empty((n_agents, n_row))
-    scratch = (acc0, acc1, rbest, rslot, ebase, erow)
+    n_row = tile[2]
+    # Rows of a block: segments of its rows, one per tile along the contiguous axis.
+    max_seg = bx * by * block[2]
+    seg_lo = np.empty(max_seg, dtype=np.int64)
+    seg_z0 = np.empty(max_seg, dtype=np.int64)
+    seg_n = np.empty(max_seg, dtype=np.int64)
+    seg_first = np.empty(max_seg, dtype=np.int64)
+    count = np.empty(max_seg, dtype=np.int64)
+    qx = np.empty(max_seg)
+    qy = np.empty(max_seg)
+    # The rows' candidates, one after another (grown when a block needs more).
+    cap = 4 * max_seg
+    c_agent = np.empty(cap, dtype=np.int64)
+    c_mode = np.empty(cap, dtype=np.int64)
+    c_base = np.empty(cap)
+    c_eb = np.empty(cap)
+    mode = np.zeros(n_agents, dtype=np.int64)
+    erow = np.empty((n_agents, bz))
+    best = np.empty((2, n_row))
+    slot = np.empty((2, n_row), dtype=np.int64)
+    fval = np.empty((2, n_row))
+    w = np.zeros(n_row)
+    fe = np.zeros(n_row)
+    # The row loops read phi and the mask and write phi_out unconditionally: without
+    # them they use the adapter's stand-ins (at least a row long) and a sink of their own.
+    phi1 = phi.reshape(phi.size)
+    labels1 = labels.reshape(labels.size)
+    value1 = value.reshape(value.size)
+    out1 = phi_out.reshape(phi_out.size) if do_search else np.empty(n_row)
+    mask1 = mask.reshape(mask.size)
     h_acc = 0.0
     for b in range(c, nbx * nby * nbz, n_chunks):
         # Blocks are numbered in C order over (nbx, nby, nbz), like the cells, so that
@@ -260,12 +404,14 @@ def _sweep_chunk(c, n_chunks, geom, team, fields, flags, s0, s1):
         by1 = min(by0 + by, ny)
         bz1 = min(bz0 + bz, nz)
         if has_mask and _count_inside(mask, bx0, bx1, by0, by1, bz0, bz1) == 0:
-            _fill_outside(fields, do_search, bx0, bx1, by0, by1, bz0, bz1)
+            _fill(fields, do_search, OUTSIDE, bx0, bx1, by0, by1, bz0, bz1)
             continue
         box[0], box[1] = ax[bx0], ax[bx1 - 1]
         box[2], box[3] = ay[by0], ay[by1 - 1]
         box[4], box[5] = az[bz0], az[bz1 - 1]
         nb = _candidates(everyone, n_agents, box, pos, kind, pa, pb, r2max, log_space, bidx, ub)
+        n_seg = 0
+        used = 0
         for x0 in range(bx0, bx1, tile[0]):
             x1 = min(x0 + tile[0], bx1)
             for y0 in range(by0, by1, tile[1]):
@@ -276,62 +422,71 @@ def _sweep_chunk(c, n_chunks, geom, team, fields, flags, s0, s1):
                     if has_mask:
                         inside = _count_inside(mask, x0, x1, y0, y1, z0, z1)
                         if inside == 0:
-                            _fill_outside(fields, do_search, x0, x1, y0, y1, z0, z1)
+                            _fill(fields, do_search, OUTSIDE, x0, x1, y0, y1, z0, z1)
                             continue
                         check_mask = inside < (x1 - x0) * (y1 - y0) * (z1 - z0)
                     box[0], box[1] = ax[x0], ax[x1 - 1]
                     box[2], box[3] = ay[y0], ay[y1 - 1]
                     box[4], box[5] = az[z0], az[z1 - 1]
                     nt = _candidates(bidx, nb, box, pos, kind, pa, pb, r2max, log_space, tidx, ub)
+                    if nt == 0 and not check_mask:
+                        _fill(fields, do_search, UNREACHED, x0, x1, y0, y1, z0, z1)
+                        continue
                     for m in range(nt):
                         j = tidx[m]
-                        cx[m] = pos[j, 0]
-                        cy[m] = pos[j, 1]
-                        cz[m] = pos[j, 2]
-                        ck[m] = kind[j]
-                        ca[m] = pa[j]
-                        cb[m] = pb[j]
-                        cr[m] = r2max[j]
-                        acc0[m] = 0.0
-                        acc1[m, 0] = 0.0
-                        acc1[m, 1] = 0.0
-                        acc1[m, 2] = 0.0
-                    if log_space:
-                        # The in-row factor of each candidate's node function; every
-                        # row of the tile has the same in-row offsets.
-                        qrow = ay[y0:y1] if planar else az[z0:z1]
-                        for m in range(nt):
-                            c_row = cy[m] if planar else cz[m]
-                            for k in range(qrow.size):
-                                d = qrow[k] - c_row
-                                erow[m, k] = math.exp(-cb[m] * (d * d))
-                    cand = (nt, tidx, cx, cy, cz, ck, ca, cb, cr)
-                    row_flags = (log_space, want_moments, do_search, check_mask)
+                        px, py, pz = pos[j, 0], pos[j, 1], pos[j, 2]
+                        mode[j] = _tile_mode(kind[j], log_space, pa[j], pb[j], px, py, pz, box)
+                        if mode[j] == _SPLIT:
+                            # The in-row factor of the node function: every row of the
+                            # tile has the same in-row offsets.
+                            for iz in range(z0, z1):
+                                d = az[iz] - pz
+                                erow[j, iz - bz0] = math.exp(-pb[j] * (d * d))
+                    if used + (x1 - x0) * (y1 - y0) * max(nt, 1) > cap:
+                        cap = 2 * (used + (x1 - x0) * (y1 - y0) * max(nt, 1))
+                        c_agent = _grown(c_agent, cap, used)
+                        c_mode = _grown(c_mode, cap, used)
+                        c_base = _grown(c_base, cap, used)
+                        c_eb = _grown(c_eb, cap, used)
                     for ix in range(x0, x1):
-                        # 2-D: one row along y; 3-D: one row along z per y.
-                        for r in range(1 if planar else y1 - y0):
-                            iy = y0 + r
-                            qrow = ay[y0:y1] if planar else az[z0:z1]
-                            h_acc += _row(
-                                ix,
-                                iy,
-                                z0,
-                                ax[ix],
-                                ay[iy],
-                                qrow,
-                                planar,
-                                cand,
-                                fields,
-                                row_flags,
-                                scratch,
-                            )
-                    if want_moments:
-                        for m in range(nt):
-                            j = tidx[m]
-                            s0[j] += acc0[m]
-                            s1[j, 0] += acc1[m, 0]
-                            s1[j, 1] += acc1[m, 1]
-                            s1[j, 2] += acc1[m, 2]
+                        for iy in range(y0, y1):
+                            if nt > 1:
+                                box[0], box[1] = ax[ix], ax[ix]
+                                box[2], box[3] = ay[iy], ay[iy]
+                                nr = _candidates(
+                                    tidx, nt, box, pos, kind, pa, pb, r2max, log_space, ridx, ub
+                                )
+                            else:
+                                nr = nt
+                                ridx[0] = tidx[0]
+                            if nr == 0:
+                                ridx[0] = 0  # the entry of a row without candidates
+                            seg_lo[n_seg] = (ix * ny + iy) * nz + z0
+                            seg_z0[n_seg] = z0
+                            seg_n[n_seg] = z1 - z0
+                            seg_first[n_seg] = used
+                            count[n_seg] = nr
+                            qx[n_seg] = ax[ix]
+                            qy[n_seg] = ay[iy]
+                            n_seg += 1
+                            # A row without candidates keeps one entry: see _tile.
+                            for m in range(max(nr, 1)):
+                                j = ridx[m]
+                                ex = ax[ix] - pos[j, 0]
+                                ey = ay[iy] - pos[j, 1]
+                                bs = ex * ex + ey * ey
+                                c_agent[used] = j
+                                c_mode[used] = mode[j]
+                                c_base[used] = bs
+                                c_eb[used] = (
+                                    math.exp(pa[j] - pb[j] * bs) if mode[j] == _SPLIT else 0.0
+                                )
+                                used += 1
+        h_acc += _tile(
+            n_seg, seg_lo, seg_z0, seg_n, seg_first, count, qx, qy, az, bz0, c_agent, c_mode,
+            c_base, c_eb, pos, kind, pa, pb, r2max, erow, phi1, labels1, value1, out1, mask1,
+            want_moments, do_search, has_mask, best, slot, fval, w, fe, s0, s1,
+        )  # fmt: skip
     return h_acc
 
 
@@ -345,12 +500,12 @@ def fused_pass(geom, team, fields, flags, n_chunks):
 
     Parameters
     ----------
-    geom : tuple (ax, ay, az, tile, block, planar)
-        ``ax, ay, az``: float64 cell-centre coordinates along each axis (``az = [0.0]``
-        for 2-D grids); the kernel never recomputes a centre, so bounds and distances
-        use the very same numbers as the numpy reference. ``tile, block``: int64 arrays
-        of shape (3,), cells per tile and tiles per block along each axis. ``planar``:
-        a 2-D grid padded to 3-D, whose z offsets are exactly 0 and are skipped.
+    geom : tuple (ax, ay, az, tile, block)
+        ``ax, ay, az``: float64 cell-centre coordinates along each axis (``ax = [0.0]``
+        for 2-D grids, padded in front); the kernel never recomputes a centre, so bounds
+        and distances use the very same numbers as the numpy reference. ``tile,
+        block``: int64 arrays of shape (3,), cells per tile and tiles per block along
+        each axis.
     team : tuple (pos, kind, pa, pb, r2max)
         ``pos`` float64 of shape (n_agents, 3); the others of shape (n_agents,): sensor
         family code, its two parameters and squared range (inf if unlimited).
@@ -374,7 +529,7 @@ def fused_pass(geom, team, fields, flags, n_chunks):
     h_sum : float
         Sum over assigned cells of ``phi * f_best`` (density before any search).
     """
-    ax, ay, az, tile, block, _ = geom
+    ax, ay, az, tile, block = geom
     n_agents = team[0].shape[0]
     n_blocks = 1
     for k, n in enumerate((ax.size, ay.size, az.size)):

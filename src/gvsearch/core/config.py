@@ -6,12 +6,12 @@ speed and memory.
 
 from __future__ import annotations
 
-#: Cells per tile of the compiled kernel: (x, y, z) for 2-D grids (z = 1) and 3-D grids.
-TILE_2D: tuple[int, int, int] = (16, 16, 1)
-TILE_3D: tuple[int, int, int] = (8, 8, 8)
+#: Cells per tile of the compiled kernel along each axis, for 2-D and 3-D grids.
+TILE_2D: tuple[int, int] = (32, 32)
+TILE_3D: tuple[int, int, int] = (8, 8, 16)
 
 #: Tiles per block (the kernel's first level of pruning), for 2-D and 3-D grids.
-BLOCK_2D: tuple[int, int, int] = (8, 8, 1)
+BLOCK_2D: tuple[int, int] = (4, 4)
 BLOCK_3D: tuple[int, int, int] = (4, 4, 4)
 
 #: Independent partial sums per numba thread: a few per thread balance uneven blocks.
