@@ -57,7 +57,8 @@ def _numba(*args: Any) -> PassOutput:
     return PassOutput(*numba_pass(*args))
 
 
-#: Backend name -> pass function ``(grid, pos, team, phi, mask, do_search, workspace)``.
+#: Backend name -> pass function ``(grid, pos, team, phi, mask, do_search, workspace)``;
+#: the numpy reference takes each agent's visibility as an eighth argument.
 BACKENDS: dict[str, Callable[..., PassOutput]] = {"numba": _numba, "numpy": _numpy}
 assert tuple(BACKENDS) == get_args(Backend)
 
@@ -97,8 +98,14 @@ def _fall_back(reason: str) -> str:
     return "numpy"
 
 
-def resolve_backend(backend: str, team: Team) -> Callable[..., PassOutput]:
-    """The pass function for ``backend`` and this team, warning when it falls back."""
+def resolve_backend(
+    backend: str, team: Team, *, occluded: bool = False
+) -> Callable[..., PassOutput]:
+    """The pass function for ``backend`` and this team, warning when it falls back.
+
+    ``occluded``: the pass takes each agent's visibility (occlusion), which only the
+    numpy reference reads.
+    """
     name = check_backend(backend)
     if name == "numba":
         if not _numba_importable():
@@ -106,4 +113,6 @@ def resolve_backend(backend: str, team: Team) -> Callable[..., PassOutput]:
         elif team.compiled is None:
             # The compiled kernel knows only the built-in sensor families.
             name = _fall_back("the team has sensors the numba kernel does not know")
+        elif occluded:
+            name = _fall_back("the numba kernel has no line of sight (occlusion)")
     return BACKENDS[name]

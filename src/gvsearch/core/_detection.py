@@ -35,6 +35,7 @@ def independent_search_numpy(
     pos: NDArray[np.float64],
     team: Team,
     phi: NDArray[np.float64],
+    visible: NDArray[np.bool_] | None = None,
 ) -> NDArray[np.float64]:
     """Reference: ``phi * prod_i (1 - f_i)`` with every sensor's node function.
 
@@ -45,6 +46,8 @@ def independent_search_numpy(
     team : Team
     phi : ndarray of shape ``grid.shape``
         Zero outside the search space (the result is too).
+    visible : ndarray of bool of shape ``(n_agents, *grid.shape)``, optional
+        The cells each agent sees (occlusion): ``f_i = 0`` on the others.
 
     Returns
     -------
@@ -55,7 +58,8 @@ def independent_search_numpy(
     out = phi.ravel().copy()
     for i, sensor in enumerate(team.sensors):
         r = np.sqrt(np.sum((q - pos[i]) ** 2, axis=1))
-        out *= 1.0 - sensor.effectiveness(r)
+        f = sensor.effectiveness(r)
+        out *= 1.0 - (f if visible is None else np.where(visible[i].ravel(), f, 0.0))
     return out.reshape(grid.shape)
 
 
@@ -64,14 +68,16 @@ def independent_search(
     pos: NDArray[np.float64],
     team: Team,
     phi: NDArray[np.float64],
+    visible: NDArray[np.bool_] | None = None,
 ) -> NDArray[np.float64]:
     """:func:`independent_search_numpy`, compiled for teams of Gaussian sensors.
 
-    Other sensors (custom node functions) use the reference.
+    Other sensors (custom node functions) and occluded sensing (``visible`` given) use
+    the reference.
     """
     gaussians = [s for s in team.sensors if isinstance(s, GaussianSensor)]
-    if len(gaussians) != len(team):
-        return independent_search_numpy(grid, pos, team, phi)
+    if len(gaussians) != len(team) or visible is not None:
+        return independent_search_numpy(grid, pos, team, phi, visible)
     k = np.array([s.k for s in gaussians], dtype=np.float64)
     alpha = np.array([s.alpha for s in gaussians], dtype=np.float64)
     r2max = np.array([np.inf if s.radius is None else s.radius**2 for s in team.sensors])

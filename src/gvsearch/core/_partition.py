@@ -229,6 +229,20 @@ def check_positions(space: Space, positions: ArrayLike) -> NDArray[np.float64]:
     return np.ascontiguousarray(p)
 
 
+def sight(
+    domain: Domain, positions: NDArray[np.float64], sensors: Sequence[Sensor]
+) -> NDArray[np.bool_] | None:
+    """The cells each agent sees within its sensor's radius (:meth:`Domain.visibility`).
+
+    Returns
+    -------
+    ndarray of bool of shape ``(n_agents, *grid.shape)``, or None
+        None where nothing in the domain can hide a cell (a box, a convex area).
+    """
+    reach = [np.inf if s.radius is None else float(s.radius) for s in sensors]
+    return domain.visibility(positions, np.asarray(reach, dtype=np.float64))
+
+
 def voronoi_pass(
     space: Space,
     positions: ArrayLike,
@@ -237,6 +251,7 @@ def voronoi_pass(
     *,
     search: bool = False,
     backend: Backend = "numba",
+    occlusion: bool = False,
 ) -> PassResult:
     """Partition the grid and compute every per-cell and per-agent quantity at once.
 
@@ -256,6 +271,11 @@ def voronoi_pass(
     backend : {"numba", "numpy"}, default "numba"
         ``"numpy"`` is the readable reference; ``"numba"`` the fused, pruned kernel
         (custom sensors always use the reference).
+    occlusion : bool, default False
+        Sensing does not see through the cells outside the space (keep-out zones, the
+        outside of a non-convex area): a cell hidden from an agent has ``f = 0`` for
+        it, and goes to the best agent among those that see it (``-1`` if none does).
+        Runs on the numpy reference; a box or a convex area hides nothing.
 
     Returns
     -------
@@ -269,7 +289,15 @@ def voronoi_pass(
         if rho is None:
             raise ValueError("search=True needs the density phi")
         check_can_search(team)
-    return evaluate(domain, pos, Team(team), rho, search=search, backend=backend)
+    visible = sight(domain, pos, team) if check_occlusion(occlusion) else None
+    return evaluate(domain, pos, Team(team), rho, search=search, backend=backend, visible=visible)
+
+
+def check_occlusion(occlusion: object) -> bool:
+    """Validate the ``occlusion`` flag (raises ValueError naming it)."""
+    if not isinstance(occlusion, bool | np.bool_):
+        raise ValueError(f"occlusion must be True or False, got {occlusion!r}")
+    return bool(occlusion)
 
 
 def evaluate(
@@ -281,15 +309,18 @@ def evaluate(
     search: bool,
     backend: str,
     workspace: Workspace | None = None,
+    visible: NDArray[np.bool_] | None = None,
 ) -> PassResult:
     """:func:`voronoi_pass` on inputs already validated (the simulation loop's entry).
 
-    ``rho`` must be zero outside the domain's mask (:meth:`Domain.restrict`).
+    ``rho`` must be zero outside the domain's mask (:meth:`Domain.restrict`);
+    ``visible``, the cells each agent sees (:func:`sight`), or None: all.
     """
     grid = domain.grid
-    impl = resolve_backend(backend, team)
+    impl = resolve_backend(backend, team, occluded=visible is not None)
+    seen = () if visible is None else (visible,)
     labels, value, phi_used, s0, s1, h_sum = impl(
-        grid, pos, team, rho, domain.mask, search, workspace
+        grid, pos, team, rho, domain.mask, search, workspace, *seen
     )
     dv = grid.cell_volume
     safe = np.where(s0 > 0, s0, 1.0)
@@ -311,6 +342,7 @@ def partition(
     sensors: Sequence[Sensor],
     *,
     backend: Backend = "numba",
+    occlusion: bool = False,
 ) -> Partition:
     """The generalized Voronoi partition of ``space`` by agents at ``positions``.
 
@@ -322,6 +354,8 @@ def partition(
     positions : array_like of shape (n_agents, n_dims)
     sensors : sequence of Sensor, one per agent
     backend : {"numba", "numpy"}, default "numba"
+    occlusion : bool, default False
+        As for :func:`voronoi_pass`.
 
     Returns
     -------
@@ -337,7 +371,7 @@ def partition(
     >>> sorted(part.neighbors)
     [(0, 1)]
     """
-    return voronoi_pass(space, positions, sensors, None, backend=backend).partition
+    return voronoi_pass(space, positions, sensors, None, backend=backend, occlusion=occlusion).partition
 
 
 def centroids(
@@ -347,6 +381,7 @@ def centroids(
     phi: ArrayLike,
     *,
     backend: Backend = "numba",
+    occlusion: bool = False,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Generalized masses and centroids of every agent's cell.
 
@@ -356,7 +391,7 @@ def centroids(
     centroid : ndarray of shape (n_agents, n_dims)
         ``p_i`` itself for an agent whose cell is empty or has zero mass.
     """
-    res = voronoi_pass(space, positions, sensors, phi, backend=backend)
+    res = voronoi_pass(space, positions, sensors, phi, backend=backend, occlusion=occlusion)
     return res.mass, res.centroids
 
 
@@ -367,9 +402,10 @@ def objective(
     phi: ArrayLike,
     *,
     backend: Backend = "numba",
+    occlusion: bool = False,
 ) -> float:
     """The objective ``H = sum over assigned cells of phi * f_best * cell_volume``."""
-    return voronoi_pass(space, positions, sensors, phi, backend=backend).objective
+    return voronoi_pass(space, positions, sensors, phi, backend=backend, occlusion=occlusion).objective
 
 
 def gradient(
@@ -379,9 +415,10 @@ def gradient(
     phi: ArrayLike,
     *,
     backend: Backend = "numba",
+    occlusion: bool = False,
 ) -> NDArray[np.float64]:
     """Exact gradient of :func:`objective`, ``2 M_i (C_i - p_i)``, shape (n_agents, n_dims)."""
-    return voronoi_pass(space, positions, sensors, phi, backend=backend).gradient
+    return voronoi_pass(space, positions, sensors, phi, backend=backend, occlusion=occlusion).gradient
 
 
 def search(
@@ -391,6 +428,7 @@ def search(
     phi: ArrayLike,
     *,
     backend: Backend = "numba",
+    occlusion: bool = False,
 ) -> NDArray[np.float64]:
     """One search: ``phi * min_i beta_i(||p_i - q||)``, unchanged where no sensor reaches.
 
@@ -399,6 +437,8 @@ def search(
     ndarray of shape ``grid.shape``
         The new density (the input is not modified).
     """
-    out = voronoi_pass(space, positions, sensors, phi, search=True, backend=backend).phi
+    out = voronoi_pass(
+        space, positions, sensors, phi, search=True, backend=backend, occlusion=occlusion
+    ).phi
     assert out is not None  # a search pass always returns its density
     return out

@@ -24,10 +24,14 @@ def numpy_pass(
     mask: NDArray[np.bool_] | None,
     do_search: bool,
     ws: object = None,
+    visible: NDArray[np.bool_] | None = None,
 ):
     """Reference pass: loops over agents, vectorized over chunks of cells.
 
     ``ws`` is accepted for the backend interface and unused: the reference allocates.
+    ``visible`` (shape ``(n_agents, *grid.shape)``, optional): the cells each agent
+    sees (occlusion); a sensor ranks only the cells it sees, so a cell goes to the best
+    agent among those that see it, and is unreached when none does.
     """
     log_space = team.log_space
     n, d = pos.shape
@@ -38,6 +42,7 @@ def numpy_pass(
     phi_flat = np.zeros(0) if phi is None else phi.ravel()
     phi_out = phi_flat.copy()
     inside = None if mask is None else mask.ravel()
+    seen = None if visible is None else visible.reshape(n, -1)
     s0 = np.zeros(n)
     s1 = np.zeros((n, d))
     h_sum = 0.0
@@ -54,6 +59,8 @@ def numpy_pass(
             sc = _rank(s, r2) if log_f is None else log_f
             if s.radius is not None:
                 sc = np.where(r2 <= s.radius**2, sc, -np.inf)
+            if seen is not None:
+                sc = np.where(seen[i, idx], sc, -np.inf)
             better = sc > best
             best[better] = sc[better]
             win[better] = i

@@ -159,6 +159,9 @@ class DecentralizedSimulation:
                 "execution='decentralized' runs the strategies 'hsds' and 'hcds', "
                 f"got {opts.strategy_name!r}"
             )
+        if opts.occlusion:
+            # An agent's window pass would need its neighbours' lines of sight too.
+            raise ValueError("execution='decentralized' does not model occlusion; run it central")
         comm = Communication() if communication is None else communication
         domain, pos, team, phi = check_inputs(space, positions, sensors, phi0)
         opts.control.check(pos.shape[0])

@@ -10,11 +10,16 @@ grid box. Polygon areas with keep-out zones implement the same interface.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from functools import cached_property
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ._grid import Grid
+
+if TYPE_CHECKING:
+    from ._visibility import Sight
 
 __all__ = ["Box", "Domain", "as_domain"]
 
@@ -92,6 +97,36 @@ class Domain(ABC):
         returns the centroids themselves; non-convex spaces move those that are not.
         """
         return np.asarray(centroids, dtype=np.float64)
+
+    def visibility(self, positions: ArrayLike, reach: ArrayLike) -> NDArray[np.bool_] | None:
+        """The cells each agent sees, for sensing that keep-out zones block (occlusion).
+
+        Cells outside the mask block sight: a cell is seen from a point when the segment
+        to its centre crosses no such cell (:mod:`gvsearch.space._visibility`).
+
+        Parameters
+        ----------
+        positions : array_like of shape (n_agents, n_dims)
+        reach : array_like of shape (n_agents,)
+            Sensor radii (``inf``: unlimited); cells beyond them are not seen.
+
+        Returns
+        -------
+        ndarray of bool of shape ``(n_agents, *grid.shape)``, or None
+            None when nothing can hide a cell of this space from a point in it (no
+            mask, or a convex one); the passes then run as without occlusion.
+        """
+        if self.mask is None:
+            return None
+        return self._sight.visible(positions, reach)
+
+    @cached_property
+    def _sight(self) -> Sight:
+        from ._visibility import Sight
+
+        m = self.mask
+        assert m is not None
+        return Sight(self.grid, m)
 
     @property
     def geo(self) -> dict[str, object] | None:

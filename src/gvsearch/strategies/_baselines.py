@@ -24,7 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .._validate import check_number
-from ..core._partition import evaluate
+from ..core._partition import evaluate, sight
 from ..core._sensors import Sensor
 from ..space._domain import Domain
 from ._control import _broadcast, _per_agent
@@ -536,12 +536,29 @@ class Greedy(Strategy):
         dt = sim.options.dt
         team = sim.positions.copy()
         units = _directions(p0.shape[1], self.directions)
+        seen = sim.visibility()
+
+        def sight_of(i: int, point: NDArray[np.float64]) -> NDArray[np.bool_] | None:
+            # Only agent i moves: the others keep the rows of the team's visibility.
+            if seen is None:
+                return None
+            row = sight(sim.domain, point[None], [sim.team[i]])
+            assert row is not None  # the domain hides cells: it did for the whole team
+            out = seen.copy()
+            out[i] = row[0]
+            return out
 
         def removal(i: int, point: NDArray[np.float64]) -> float:
             trial = team.copy()
             trial[i] = point
             return evaluate(
-                sim.domain, trial, sim.team, sim.phi, search=False, backend=sim.options.backend
+                sim.domain,
+                trial,
+                sim.team,
+                sim.phi,
+                search=False,
+                backend=sim.options.backend,
+                visible=sight_of(i, point),
             ).objective
 
         for i in range(p0.shape[0]):
@@ -569,6 +586,7 @@ class Greedy(Strategy):
                 if not improved:
                     delta /= 2
             team[i] = best
+            seen = sight_of(i, best)
         return (team - p0) / dt
 
 

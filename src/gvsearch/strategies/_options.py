@@ -13,6 +13,7 @@ import numpy as np
 from .._validate import check_number
 from ..core._backends import check_backend
 from ..core._detection import DETECTION_RULES, Detection
+from ..core._partition import check_occlusion
 from ._control import ConstantSpeed, ControlLaw, Proportional, control_from_dict
 from ._strategy import Strategy, make_strategy, strategy_from_dict
 
@@ -55,6 +56,11 @@ class SimulationOptions:
         Who searches a cell: only the agent owning it (the paper, ``phi * f_best``
         removed) or every sensor that reaches it, independently
         (``phi * prod_i beta_i`` left); see :mod:`gvsearch.core._detection`.
+    occlusion : bool, default False
+        Sensing does not see through keep-out zones or the outside of a non-convex area:
+        a cell hidden from an agent has ``f = 0`` for it, in the partition, the
+        centroids, both detection rules and the baselines (``docs/areas.md``). Off, as
+        in the paper; a box or a convex area hides nothing.
 
     Raises
     ------
@@ -72,6 +78,7 @@ class SimulationOptions:
     save_phi: SavePhi = "searches"
     backend: str = "numba"
     detection: Detection = "owner"
+    occlusion: bool = False
 
     def __post_init__(self) -> None:
         put = object.__setattr__
@@ -101,6 +108,7 @@ class SimulationOptions:
         check_backend(self.backend)
         if self.detection not in DETECTION_RULES:
             raise ValueError(f"detection must be 'owner' or 'independent', got {self.detection!r}")
+        put(self, "occlusion", check_occlusion(self.occlusion))
         self._warn_oscillation()
 
     def _warn_oscillation(self) -> None:
@@ -141,6 +149,7 @@ class SimulationOptions:
             "save_phi": self.save_phi,
             "backend": self.backend,
             "detection": self.detection,
+            "occlusion": self.occlusion,
         }
 
     @classmethod

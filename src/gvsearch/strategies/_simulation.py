@@ -19,7 +19,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..core._detection import Detection, independent_search
-from ..core._partition import PassResult, check_positions, evaluate
+from ..core._partition import PassResult, check_positions, evaluate, sight
 from ..core._sensors import Sensor, check_sensors
 from ..core._team import Team, Workspace, check_can_search
 from ..results._result import SearchResult
@@ -60,6 +60,7 @@ def simulate(
     save_phi: SavePhi = "searches",
     backend: str = "numba",
     detection: Detection = "owner",
+    occlusion: bool = False,
     progress: Callable[[Progress], None] | None = None,
     execution: str = "central",
     comm_range: float = float("inf"),
@@ -79,7 +80,7 @@ def simulate(
     phi0 : array_like of shape ``grid.shape``
         Initial uncertainty density, values in [0, 1] (zero outside the space's mask).
     strategy, control, dt, tolerance, target, max_time, max_deploy_steps, save_phi, backend, \
-detection
+detection, occlusion
         The fields of :class:`SimulationOptions` (``control=None``: ``Proportional(0.5)``).
     progress : callable, optional
         Called with a :class:`Progress` after every time instant.
@@ -113,6 +114,7 @@ detection
         save_phi=save_phi,
         backend=backend,
         detection=detection,
+        occlusion=occlusion,
         **({} if control is None else {"control": control}),
     )
     if execution != "central":
@@ -236,6 +238,8 @@ class Simulation:
         self.records: dict[str, list[Any]] = {k: [] for k in RECORDS}
         self.snap_time: list[float] = [0.0]
         self.snaps: list[NDArray[np.float32]] = [phi.astype(np.float32)]
+        self._sight_at: NDArray[np.float64] | None = None
+        self._sight: NDArray[np.bool_] | None = None
         self._targets_of: PassResult | None = None
         self._targets = pos
         self._removed = self._no_removal
@@ -288,7 +292,9 @@ class Simulation:
         if independent:
             # The kernel applies the owner rule only: search here, then take the
             # centroids of the searched density from a second pass.
-            self.phi = independent_search(self.grid, self.pos, self.team, before)
+            self.phi = independent_search(
+                self.grid, self.pos, self.team, before, self.visibility()
+            )
             res = replace(self._pass(search=False), objective=res.objective)
         assert res.phi is not None  # the simulation always passes its density
         self.phi = res.phi
@@ -304,7 +310,21 @@ class Simulation:
             search=search,
             backend=self.options.backend,
             workspace=self.workspace,
+            visible=self.visibility(),
         )
+
+    def visibility(self) -> NDArray[np.bool_] | None:
+        """The cells each agent sees from where it is, shape ``(n_agents, *grid.shape)``.
+
+        None without occlusion, or where the domain hides nothing (a box, a convex
+        area); computed once per set of positions.
+        """
+        if not self.options.occlusion:
+            return None
+        if self._sight_at is None or not np.array_equal(self._sight_at, self.pos):
+            self._sight = sight(self.domain, self.pos, self.team.sensors)
+            self._sight_at = self.pos.copy()
+        return self._sight
 
     @property
     def _no_removal(self) -> NDArray[np.float64]:
