@@ -371,7 +371,8 @@ def partition(
     >>> sorted(part.neighbors)
     [(0, 1)]
     """
-    return voronoi_pass(space, positions, sensors, None, backend=backend, occlusion=occlusion).partition
+    res = voronoi_pass(space, positions, sensors, None, backend=backend, occlusion=occlusion)
+    return res.partition
 
 
 def centroids(
@@ -405,7 +406,8 @@ def objective(
     occlusion: bool = False,
 ) -> float:
     """The objective ``H = sum over assigned cells of phi * f_best * cell_volume``."""
-    return voronoi_pass(space, positions, sensors, phi, backend=backend, occlusion=occlusion).objective
+    res = voronoi_pass(space, positions, sensors, phi, backend=backend, occlusion=occlusion)
+    return res.objective
 
 
 def gradient(
@@ -418,7 +420,8 @@ def gradient(
     occlusion: bool = False,
 ) -> NDArray[np.float64]:
     """Exact gradient of :func:`objective`, ``2 M_i (C_i - p_i)``, shape (n_agents, n_dims)."""
-    return voronoi_pass(space, positions, sensors, phi, backend=backend, occlusion=occlusion).gradient
+    res = voronoi_pass(space, positions, sensors, phi, backend=backend, occlusion=occlusion)
+    return res.gradient
 
 
 def search(

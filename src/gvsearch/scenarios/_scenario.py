@@ -28,6 +28,7 @@ from pydantic import (
     Field,
     PositiveInt,
     PrivateAttr,
+    StrictBool,
     Tag,
     ValidationError,
     ValidationInfo,
@@ -398,6 +399,7 @@ class StrategySpec(_Model):
     dt: Positive = 1.0
     max_deploy_steps: PositiveInt | None = None
     detection: Literal["owner", "independent"] = "owner"
+    occlusion: StrictBool = False
     params: dict[str, Any] = {}
 
     @model_validator(mode="before")
@@ -593,6 +595,7 @@ class Scenario(_Model):
             save_phi=self.output.save_phi,
             backend=self.backend,
             detection=s.detection,
+            occlusion=s.occlusion,
         )
         return opts.replace(**overrides) if overrides else opts
 

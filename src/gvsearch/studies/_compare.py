@@ -174,6 +174,7 @@ def _variant(
         "max_time": horizon,
         "dt": s.dt,
         "detection": s.detection,
+        "occlusion": s.occlusion,
     }
     if s.max_deploy_steps is not None:
         strategy["max_deploy_steps"] = s.max_deploy_steps

@@ -7,7 +7,9 @@ targets from the prior (at cell centres), and at every instant the agents search
 detects each target still hidden with the probability the detection rule gives at
 the recorded positions (``max_i f_i`` for ``"owner"``: the owner of a cell is the
 agent of largest node function value; ``1 - prod_i (1 - f_i)`` for
-``"independent"``), then compares the found fraction with POS(t).
+``"independent"``), then compares the found fraction with POS(t). Under occlusion
+(``settings["occlusion"]``) a sensor detects nothing in a cell it does not see, by the
+line of sight the result's cell mask gives (:class:`gvsearch.space._visibility.Sight`).
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..results._result import SearchResult
+from ..space._visibility import Sight
 
 __all__ = ["TargetCheck", "check_targets"]
 
@@ -121,6 +124,9 @@ def check_targets(
     rng = np.random.default_rng(seed)
     cells = rng.choice(weights.size, size=n, p=weights / weights.sum())
     targets = result.grid.points()[cells]
+    target_cells = np.column_stack(np.unravel_index(cells, result.grid.shape))
+    occluded = result.settings.get("occlusion", False)
+    sight = Sight(result.grid, result.mask) if occluded and result.mask is not None else None
     rule = result.settings.get("detection", "owner")
     found_at = np.full(n, -1, dtype=np.int64)
     hidden = np.arange(n)
@@ -130,9 +136,12 @@ def check_targets(
         q = targets[hidden]
         miss = np.ones(hidden.size)
         best = np.zeros(hidden.size)
+        seen = None if sight is None else sight.sees(result.positions[t], target_cells[hidden])
         for i, sensor in enumerate(result.sensors):
             r = np.linalg.norm(q - result.positions[t, i], axis=1)
             f = sensor.effectiveness(r)
+            if seen is not None:
+                f = np.where(seen[i], f, 0.0)
             miss *= 1.0 - f
             best = np.maximum(best, f)
         p = best if rule == "owner" else 1.0 - miss
