@@ -239,8 +239,12 @@ def sight(
     ndarray of bool of shape ``(n_agents, *grid.shape)``, or None
         None where nothing in the domain can hide a cell (a box, a convex area).
     """
-    reach = [np.inf if s.radius is None else float(s.radius) for s in sensors]
-    return domain.visibility(positions, np.asarray(reach, dtype=np.float64))
+    return domain.visibility(positions, sensor_reach(sensors))
+
+
+def sensor_reach(sensors: Sequence[Sensor]) -> NDArray[np.float64]:
+    """Each sensor's radius, ``inf`` where unlimited, shape (n_agents,)."""
+    return np.array([np.inf if s.radius is None else float(s.radius) for s in sensors])
 
 
 def voronoi_pass(

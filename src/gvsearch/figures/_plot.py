@@ -480,7 +480,7 @@ class _Plane:
         return field if self.k is None else field[:, :, self.k]
 
     def labels(self, pos: NDArray[np.float64]) -> NDArray[np.int32]:
-        return self.cut(_labels(self.result, pos))
+        return self.cut(self.result.labels_at(pos))
 
     def suffix(self) -> str:
         return "" if self.k is None else f", slice z = {self.z:g}"
@@ -566,14 +566,6 @@ def plot_phi(
     _domain(ax, grid, mask=mask, geo=getattr(result, "geo", None))
     ax.set_title(f"Uncertainty at t = {t:g}{plane.suffix()}")
     return PlotResult(ax, out)
-
-
-def _labels(result: SearchResult, pos: NDArray[np.float64]) -> NDArray[np.int32]:
-    """The partition at ``pos``, cells outside the result's search space left out."""
-    labels = partition(result.grid, pos, result.sensors).labels
-    if result.mask is not None:
-        labels = np.where(result.mask, labels, OUTSIDE).astype(np.int32)
-    return labels
 
 
 def phi_at(result: SearchResult, index: int) -> NDArray[np.float32]:

@@ -48,7 +48,7 @@ def pos_shares(result: gv.SearchResult) -> tuple[NDArray[np.float64], NDArray[np
         removed = result.phi_snapshots[before[-1]].astype(np.float64) - result.phi_snapshots[
             after[-1]
         ].astype(np.float64)
-        labels = gv.partition(result.grid, result.positions[i], result.sensors).labels
+        labels = result.labels_at(result.positions[i])
         owned = labels >= 0
         shares += np.bincount(labels[owned], weights=removed[owned], minlength=n)
         counts += np.bincount(labels[owned], minlength=n) > 0

@@ -14,9 +14,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .._io import atomic_write
-from ..core._partition import count_cells
+from ..core._partition import count_cells, evaluate, sensor_reach
 from ..core._sensors import Sensor, sensor_from_dict, sensor_to_dict
+from ..core._team import OUTSIDE, Team
+from ..space._domain import Box
 from ..space._grid import Grid
+from ..space._visibility import Sight
 
 if TYPE_CHECKING:
     from ..figures._plot import PlotResult
@@ -149,6 +152,42 @@ class SearchResult:
         """Searches performed when the target was first reached, or None."""
         i = self._target_index
         return None if i is None else int(self.search_count[i])
+
+    def labels_at(self, positions: NDArray[np.float64]) -> NDArray[np.int32]:
+        """The partition's labels with the team at ``positions``, as the run saw it.
+
+        Parameters
+        ----------
+        positions : ndarray of shape (n_agents, n_dims)
+
+        Returns
+        -------
+        ndarray of int32 of shape ``grid.shape``
+            ``-2`` outside the search space; under occlusion
+            (``settings["occlusion"]``) each agent ranks only the cells it sees, by the
+            line of sight of :attr:`mask`.
+        """
+        pos = np.ascontiguousarray(positions, dtype=np.float64)
+        seen = None
+        if self.settings.get("occlusion") and self._sight is not None:
+            seen = self._sight.visible(pos, sensor_reach(self.sensors))
+        res = evaluate(
+            Box(self.grid),
+            pos,
+            Team(self.sensors),
+            None,
+            search=False,
+            backend=self.settings.get("backend", "numba"),
+            visible=seen,
+        )
+        labels = res.partition.labels
+        if self.mask is not None:
+            labels = np.where(self.mask, labels, OUTSIDE).astype(np.int32)
+        return labels
+
+    @cached_property
+    def _sight(self) -> Sight | None:
+        return None if self.mask is None else Sight(self.grid, self.mask)
 
     @cached_property
     def cell_sizes(self) -> NDArray[np.int64]:
