@@ -288,7 +288,7 @@ class SearchEnv(ParallelEnv):
             specs = list(agents)
         else:
             draw = int(rng.integers(2**63))
-            specs = agents.model_copy(update={"seed": draw}).expand(self.grid)
+            specs = agents.model_copy(update={"seed": draw}).expand(sc.space())
         density = sc.density
         if density.kind == "random_mixture":
             draw = int(rng.integers(2**63))

@@ -272,11 +272,8 @@ def check_area_agents(scenario: Scenario, agents: list[AgentSpec]) -> None:
         if p.shape != (2,) or space.contains(p[None])[0]:
             continue
         if given is None:
-            raise SpecError(
-                f"agents[{i}].position",
-                f"{a.position} is {space.where(p)}: generated positions are drawn in the "
-                "area's bounding box; list the agents with lonlat or position instead",
-            )
+            # Random positions are drawn among free points: these were listed.
+            raise SpecError(f"agents.positions[{i}]", f"{a.position} is {space.where(p)}")
         key, value = (
             ("lonlat", given[i].lonlat)
             if given[i].lonlat is not None

@@ -50,6 +50,7 @@ from ._areas import (
     RasterDensity,
     RegionsDensity,
     RingsDensity,
+    SpecError,
     absolute_paths,
     area_space,
     check_area_agents,
@@ -350,7 +351,10 @@ class AgentGenerator(_Model):
             raise ValueError(f"a range must be [low, high], got {v}")
         return v
 
-    def expand(self, grid: Grid) -> list[AgentSpec]:
+    def expand(self, space: Domain) -> list[AgentSpec]:
+        """The agents, drawn from :attr:`seed`; random positions are uniform over the free
+        points of ``space`` in the region (rejection sampling: a box keeps every draw)."""
+        grid = space.grid
         rng = np.random.default_rng(self.seed)
 
         def draw(v: float | list[float]) -> NDArray[np.float64]:
@@ -362,7 +366,7 @@ class AgentGenerator(_Model):
         if self.positions == "random":
             lo = grid.lower if self.region_lower is None else np.asarray(self.region_lower)
             hi = grid.upper if self.region_upper is None else np.asarray(self.region_upper)
-            pos = lo + rng.random((self.count, grid.ndim)) * (hi - lo)
+            pos = _free_points(space, rng, lo, hi, self.count)
         else:
             pos = np.asarray(self.positions, dtype=float)
             if pos.shape[0] != self.count:
@@ -377,6 +381,44 @@ class AgentGenerator(_Model):
             )
             for p, k, a in zip(pos, ks, alphas)
         ]
+
+
+#: Batches of candidate points :func:`_free_points` draws before giving up.
+FREE_POINT_ROUNDS = 100
+
+
+def _free_points(
+    space: Domain,
+    rng: np.random.Generator,
+    lo: NDArray[np.float64],
+    hi: NDArray[np.float64],
+    count: int,
+) -> NDArray[np.float64]:
+    """``count`` points uniform over the free points of ``space`` in the box [lo, hi].
+
+    Candidates are drawn uniformly in the box, ``count`` at a time, and those that are
+    not free points are dropped; the first batch is the whole answer in a box domain.
+
+    Raises
+    ------
+    SpecError
+        Naming ``agents.region_lower`` when a hundred batches found too few free points.
+    """
+    found: list[NDArray[np.float64]] = []
+    n = 0
+    for _ in range(FREE_POINT_ROUNDS):
+        batch = lo + rng.random((count, lo.size)) * (hi - lo)
+        batch = batch[space.contains(batch)]
+        found.append(batch)
+        n += batch.shape[0]
+        if n >= count:
+            return np.concatenate(found)[:count]
+    raise SpecError(
+        "agents.region_lower",
+        f"only {n} of {FREE_POINT_ROUNDS * count} points drawn in [{lo.tolist()}, "
+        f"{hi.tolist()}] are free points of {space.describe()}; {count} agents need more "
+        "of the region inside the search space",
+    )
 
 
 Agents = Annotated[
@@ -527,7 +569,7 @@ class Scenario(_Model):
     def agent_list(self) -> list[AgentSpec]:
         """The agents, generated ones drawn from their seed."""
         if isinstance(self.agents, AgentGenerator):
-            return self.agents.expand(self.grid())
+            return self.agents.expand(self.space())
         return local_agents(self.space(), list(self.agents))
 
     def space(self) -> Domain:
