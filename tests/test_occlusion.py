@@ -272,22 +272,31 @@ def test_occlusion_changes_nothing_in_a_convex_area_or_a_box(detection: str) -> 
         assert runs[1].settings["occlusion"] is True
 
 
-def test_greedy_under_occlusion_owns_only_what_it_sees() -> None:
+def test_greedy_scores_its_moves_by_what_it_would_see() -> None:
     area = _island()
-    team = [gv.GaussianSensor(0.9, 2e-3), gv.GaussianSensor(0.8, 2e-3)]
+    # Uncertainty only east of the island; the agent is west of it, near its north end,
+    # where a step north-east opens the view and a step south-east closes it.
+    cx, _ = np.broadcast_arrays(*area.grid.centers())
+    phi = np.where(cx > 65, 1.0, 0.0)
+    team = [gv.GaussianSensor(0.9, 2e-4), gv.GaussianSensor(0.9, 2e-2)]
+    pos = np.array([[48.0, 72.0], [5.0, 5.0]])
     opts = gv.SimulationOptions(
-        strategy=Greedy(speed=3.0, directions=4, refine=0),
-        occlusion=True,
-        max_time=4,
+        strategy=Greedy(speed=4.0, directions=8, refine=0), occlusion=True, max_time=1
     )
-    sim = gv.Simulation(
-        area, [[20.0, 40.0], [100.0, 40.0]], team, area.grid.uniform(), options=opts
+    sim = gv.Simulation(area, pos, team, phi, options=opts)
+    phi = sim.phi.copy()  # the density the step scores its moves on
+    chosen = pos + sim.strategy.velocities(sim, sim.state) * opts.dt
+    moves = (
+        pos[0] + 4.0 * np.c_[np.cos(np.arange(8) * np.pi / 4), np.sin(np.arange(8) * np.pi / 4)]
     )
-    res = sim.run()
-    vis = sim.visibility()
-    assert vis is not None
-    own = res.labels >= 0
-    assert vis[res.labels[own], *np.nonzero(own)].all()
+    cands = np.vstack([pos[:1], area.move(np.repeat(pos[:1], 8, axis=0), moves)])
+
+    def best(occlusion: bool) -> np.ndarray:
+        h = [gv.objective(area, [c, pos[1]], team, phi, occlusion=occlusion) for c in cands]
+        return cands[int(np.argmax(h))]
+
+    assert np.allclose(chosen[0], best(True))
+    assert not np.array_equal(best(True), best(False))  # occlusion changes the choice
 
 
 def test_options_and_scenarios_validate_occlusion(tmp_path: Path) -> None:
@@ -339,15 +348,15 @@ def test_occluded_scenario_runs_through_the_cli_and_its_folder_loads(tmp_path: P
 
 def test_monte_carlo_targets_see_what_the_agents_saw() -> None:
     area = _island()
-    team = [gv.GaussianSensor(0.9, 2e-3), gv.GaussianSensor(0.8, 2e-3)]
+    # One long-range sensor west of the island: it would search the east side well.
     res = gv.simulate(
         area,
-        [[20.0, 40.0], [100.0, 40.0]],
-        team,
+        [[20.0, 40.0]],
+        [gv.GaussianSensor(0.9, 2e-4)],
         area.grid.uniform(),
         occlusion=True,
-        control=gv.Saturated(0.5, 3.0),
-        max_time=20,
+        control=gv.Saturated(0.5, 0.5),
+        max_time=10,
         target=0.0,
     )
     check = check_targets(res, n=4000, seed=1)
