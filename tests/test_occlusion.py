@@ -380,3 +380,27 @@ def test_generated_agents_start_at_free_points_of_an_area_with_holes(tmp_path: P
     path.write_text(text.replace("max_speed = 3.0         # m/s", corner))
     with pytest.raises(ScenarioError, match=r"agents.region_lower: only 0 of 600 points"):
         gv.load_scenario(path)
+
+
+def test_an_occluded_run_resumes_exactly_and_only_with_occlusion(tmp_path: Path) -> None:
+    area = _island()
+    team = [gv.GaussianSensor(0.9, 2e-3), gv.GaussianSensor(0.8, 1e-3)]
+
+    def sim(occlusion: bool = True) -> gv.Simulation:
+        opts = gv.SimulationOptions(
+            occlusion=occlusion, control=gv.Saturated(0.5, 3.0), max_time=12, target=0.0
+        )
+        return gv.Simulation(
+            area, [[20.0, 40.0], [100.0, 40.0]], team, area.grid.uniform(), options=opts
+        )
+
+    whole = sim().run()
+    first = sim()
+    for _ in range(5):
+        first.step()
+    first.save_checkpoint(tmp_path / "state.npz")
+    second = sim()
+    second.restore(tmp_path / "state.npz")
+    _same(second.run(), whole)
+    with pytest.raises(ValueError, match="another scenario or settings"):
+        sim(occlusion=False).restore(tmp_path / "state.npz")
