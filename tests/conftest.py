@@ -20,6 +20,18 @@ def random_positions(rng, grid, n):
     return grid.lower + rng.random((n, grid.ndim)) * (grid.upper - grid.lower)
 
 
+def resumed(fresh, steps, path):
+    """The result of a simulation ``fresh()`` stopped after ``steps`` steps, checkpointed
+    to ``path`` and finished by another ``fresh()`` restored from it."""
+    sim = fresh()
+    for _ in range(steps):
+        sim.step()
+    sim.save_checkpoint(path)
+    again = fresh()
+    again.restore(path)
+    return again.run()
+
+
 def bump(grid, center, width=2.0):
     """A smooth density in (0, 1]: a Gaussian bump on a floor."""
     c = grid.centers()

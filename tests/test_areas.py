@@ -12,6 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import resumed
+
 shapely = pytest.importorskip("shapely")
 pyproj = pytest.importorskip("pyproj")
 
@@ -142,13 +144,7 @@ def test_area_run_resumes_from_a_checkpoint_identically(tmp_path: Path) -> None:
         return gv.Simulation(area, [[60.0, 50.0], [40.0, 20.0]], team, phi0, options=opts)
 
     full = fresh().run()
-    sim = fresh()
-    for _ in range(12):
-        sim.step()
-    sim.save_checkpoint(tmp_path / "state.npz")
-    again = fresh()
-    again.restore(tmp_path / "state.npz")
-    res = again.run()
+    res = resumed(fresh, 12, tmp_path / "state.npz")
     assert np.array_equal(res.positions, full.positions)
     assert np.array_equal(res.phi, full.phi)
 

@@ -10,6 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import resumed
+
 shapely = pytest.importorskip("shapely")
 
 import gvsearch as gv  # noqa: E402
@@ -394,13 +396,6 @@ def test_an_occluded_run_resumes_exactly_and_only_with_occlusion(tmp_path: Path)
             area, [[20.0, 40.0], [100.0, 40.0]], team, area.grid.uniform(), options=opts
         )
 
-    whole = sim().run()
-    first = sim()
-    for _ in range(5):
-        first.step()
-    first.save_checkpoint(tmp_path / "state.npz")
-    second = sim()
-    second.restore(tmp_path / "state.npz")
-    _same(second.run(), whole)
+    _same(resumed(sim, 5, tmp_path / "state.npz"), sim().run())
     with pytest.raises(ValueError, match="another scenario or settings"):
         sim(occlusion=False).restore(tmp_path / "state.npz")
