@@ -483,3 +483,36 @@ def test_compare_follows_the_output_folder_rules(tmp_path):
     compare(path, out, strategies=["hcds"], horizon=3, overwrite=True)
     assert (out / "notes.txt").read_text() == "mine"  # a user's file survives --overwrite
     assert json.loads((out / ".gvsearch-manifest.json").read_text())["kind"] == "compare"
+
+
+@pytest.mark.parametrize("name", ["lawnmower", "expanding_square", "random", "greedy"])
+def test_baselines_in_an_area_go_where_they_steer_not_to_the_centroids(name):
+    # In an L-shaped (non-convex) area the default waypoints, the generalized
+    # centroids, would bend each step toward them; a baseline's step follows its own
+    # velocity wherever the straight step is free (it is, away from the corner).
+    import copy
+
+    from gvsearch.strategies._baselines import ExpandingSquare, Greedy, Lawnmower, RandomWalk
+
+    strategy = {
+        "lawnmower": Lawnmower(speed=3.0),
+        "expanding_square": ExpandingSquare(speed=3.0),
+        "random": RandomWalk(speed=3.0, seed=1),
+        "greedy": Greedy(speed=3.0),
+    }[name]
+    outline = [(0, 0), (200, 0), (200, 80), (80, 80), (80, 200), (0, 200)]
+    area = gv.Area.from_polygon(outline, cell=4.0)
+    team = [gv.GaussianSensor.from_range(k=0.9, half_range=15.0)] * 2
+    pos = np.array([[20.0, 20.0], [40.0, 150.0]])
+    phi = area.restrict("phi", area.grid.uniform())
+    options = gv.SimulationOptions(strategy=strategy, dt=1.0, target=0.0, max_time=10.0)
+    sim = gv.Simulation(area, pos, team, phi, options=options)
+    for _ in range(4):
+        before = sim.positions.copy()
+        # The velocities the step will compute, from a copy of the strategy's state.
+        u = sim.strategy.velocities(sim, copy.deepcopy(sim.state))
+        sim.step()
+        moved = sim.positions - before
+        length = np.linalg.norm(moved, axis=1)
+        cos = np.sum(moved * u, axis=1) / np.maximum(length * np.linalg.norm(u, axis=1), 1e-300)
+        assert np.all((length < 1e-9) | (cos > 0.999)), (moved, u)

@@ -182,6 +182,11 @@ def _follow(sim: Simulation, state: State) -> NDArray[np.float64]:
     return u
 
 
+def _route_waypoints(state: State) -> NDArray[np.float64]:
+    """Each agent's current waypoint, shape (n_agents, n_dims)."""
+    return state["route"][np.arange(len(state["index"])), state["index"]]
+
+
 def _axis_order(domain: Domain) -> tuple[int, int]:
     """(strip axis, lane axis): lanes run along the longer of the first two axes."""
     ext = domain.grid.upper - domain.grid.lower
@@ -349,6 +354,11 @@ class Lawnmower(Strategy):
     def velocities(self, sim: Simulation, state: State) -> NDArray[np.float64]:
         return _follow(sim, state)
 
+    def waypoints(self, sim: Simulation, state: State) -> NDArray[np.float64]:
+        # In a non-convex area the agents route to their pattern's waypoints, not to
+        # the centroids (the default).
+        return _route_waypoints(state)
+
 
 @dataclass(frozen=True)
 class ExpandingSquare(Strategy):
@@ -423,6 +433,11 @@ class ExpandingSquare(Strategy):
     def velocities(self, sim: Simulation, state: State) -> NDArray[np.float64]:
         return _follow(sim, state)
 
+    def waypoints(self, sim: Simulation, state: State) -> NDArray[np.float64]:
+        # In a non-convex area the agents route to their pattern's waypoints, not to
+        # the centroids (the default).
+        return _route_waypoints(state)
+
 
 @dataclass(frozen=True)
 class RandomWalk(Strategy):
@@ -475,6 +490,11 @@ class RandomWalk(Strategy):
             direction[out] = _unit(rng.normal(size=(int(out.sum()), p.shape[1])))
         state["direction"][...] = direction
         return state["speed"][:, None] * direction
+
+    def waypoints(self, sim: Simulation, state: State) -> None:
+        # Straight ahead (not the centroids, the default): in a non-convex area each
+        # agent heads for the free point nearest where its velocity takes it.
+        return None
 
 
 def _unit(v: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -588,6 +608,11 @@ class Greedy(Strategy):
             team[i] = best
             seen = sight_of(i, best)
         return (team - p0) / dt
+
+    def waypoints(self, sim: Simulation, state: State) -> None:
+        # Straight ahead (not the centroids, the default): in a non-convex area each
+        # agent heads for the free point nearest where its velocity takes it.
+        return None
 
 
 STRATEGIES.update(
