@@ -67,7 +67,8 @@ def numba_pass(
     n, d = pos.shape
     # The kernel's grid is 3-D with its last axis contiguous: a 2-D grid gets a unit
     # axis in front, so that its rows stay the kernel's rows.
-    shape3 = (1,) * (3 - d) + grid.shape
+    pad = (1,) * (3 - d)
+    shape3 = pad + grid.shape
     pos3 = np.zeros((n, 3))
     pos3[:, 3 - d :] = pos
     assert team.compiled is not None  # the registry sends only compiled teams here
@@ -77,8 +78,8 @@ def numba_pass(
     value = ws.value.reshape(shape3)
     has_phi = phi is not None
     searching = do_search and has_phi
-    tile = _sizes((1,) * (3 - d) + (config.TILE_2D if d == 2 else config.TILE_3D))
-    block = _sizes((1,) * (3 - d) + (config.BLOCK_2D if d == 2 else config.BLOCK_3D))
+    tile = _sizes(pad + (config.TILE_2D if d == 2 else config.TILE_3D))
+    block = _sizes(pad + (config.BLOCK_2D if d == 2 else config.BLOCK_3D))
     no_phi, no_mask = _stand_ins(int(tile[2]))
     phi3 = no_phi if phi is None else _read_only(phi, shape3)
     phi_out = ws.phi_out(phi).reshape(shape3) if do_search and phi is not None else _NO_OUTPUT

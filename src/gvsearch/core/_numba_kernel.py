@@ -14,13 +14,13 @@ only the agents whose upper bound reaches the best lower bound are candidates. T
 bounds use the same floating-point expressions as the per-cell values, and rounding is
 monotone, so pruning never changes a label.
 
-Each tile runs in three phases over small tile-shaped buffers, each a loop the compiler
-turns into SIMD code: *rank* (per candidate, every cell of the tile: the best score,
-its candidate and its value), *label* (per cell: write label, value and searched
-density; keep the weights) and *sum* (per candidate, a masked reduction of the
-weights over the whole tile). The sums are the only code compiled with reassociation
-(``fastmath={"reassoc"}``): that lets the compiler vectorize a floating-point sum, and
-changes centroids only by rounding; ranking and labelling are compiled exactly.
+The unit of work is a row of a tile along the grid's contiguous axis. Each tile's
+candidates are narrowed per row (fewer near cell boundaries); a row with one candidate
+is labelled, valued, searched and summed in one loop, a row with several ranks them in
+SIMD loops and then sums each candidate's cells. The exact part (candidates, distances
+along the row's fixed axes) runs in :func:`_sweep_chunk`; the row loops, the only code
+compiled with reassociation so that their sums vectorize, in :func:`_tile`, whose
+docstring says why distances and labels stay exact.
 
 The grid is always 3-D to the kernel, with the last axis contiguous in memory: a 2-D
 grid is padded *in front* (shape ``(1, nx, ny)``, every coordinate on the new axis 0),
@@ -44,7 +44,7 @@ from ._team import OUTSIDE, UNREACHED
 
 _NEG_INF = -math.inf
 # Below this log f the value is exp(log f) itself, not the product of its two split
-# factors (see _rank): e^-700 is far above the smallest normal double (about e^-708),
+# factors (see _node): e^-700 is far above the smallest normal double (about e^-708),
 # so both factors stay normal above it.
 _SPLIT_MIN = -700.0
 
@@ -343,9 +343,9 @@ def _sweep_chunk(c, n_chunks, geom, team, fields, flags, s0, s1):
     ``fields`` (phi, labels, value, phi_out, mask) and ``flags`` (log_space,
     want_moments, do_search, has_mask), as :func:`fused_pass` documents them.
 
-    Per tile, the candidates of the tile; per row of a tile with several, the
-    candidates of the row (fewer near cell boundaries, and a single one takes the
-    fast path); then :func:`_tile` labels the rows.
+    Per block, the candidates of each tile and, in a tile with several, of each row
+    (a row with a single one takes the fast path), with their distances along the
+    row's fixed axes; then one call of :func:`_tile` labels the block's rows.
     """
     ax, ay, az, tile, block = geom
     pos, kind, pa, pb, r2max = team

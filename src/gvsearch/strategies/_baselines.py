@@ -314,8 +314,28 @@ def route_time(
 # ---------------------------------------------------------------------- strategies
 
 
+class _OwnHeading(Strategy):
+    """A baseline that steers by its own velocities, not toward the centroids."""
+
+    def waypoints(self, sim: Simulation, state: State) -> NDArray[np.float64] | None:
+        # Straight ahead (not the centroids, the default): in a non-convex area each
+        # agent heads for the free point nearest where its velocity takes it.
+        return None
+
+
+class _RouteFollowing(Strategy):
+    """A baseline that flies the waypoint routes of its state (:func:`_route_state`)."""
+
+    def velocities(self, sim: Simulation, state: State) -> NDArray[np.float64]:
+        return _follow(sim, state)
+
+    def waypoints(self, sim: Simulation, state: State) -> NDArray[np.float64] | None:
+        # In a non-convex area the agents route to their pattern's waypoints.
+        return _route_waypoints(state)
+
+
 @dataclass(frozen=True)
-class Lawnmower(Strategy):
+class Lawnmower(_RouteFollowing):
     """Parallel-track search (lawnmower): one strip per agent, lanes a sweep width apart.
 
     Parameters
@@ -351,17 +371,9 @@ class Lawnmower(Strategy):
         routes, v = self.plan(sim)
         return _route_state(sim, routes, v)
 
-    def velocities(self, sim: Simulation, state: State) -> NDArray[np.float64]:
-        return _follow(sim, state)
-
-    def waypoints(self, sim: Simulation, state: State) -> NDArray[np.float64]:
-        # In a non-convex area the agents route to their pattern's waypoints, not to
-        # the centroids (the default).
-        return _route_waypoints(state)
-
 
 @dataclass(frozen=True)
-class ExpandingSquare(Strategy):
+class ExpandingSquare(_RouteFollowing):
     """The IAMSAR expanding square: legs of 1, 1, 2, 2, 3, 3, ... track spacings.
 
     Parameters
@@ -430,17 +442,9 @@ class ExpandingSquare(Strategy):
             routes.append(sim.domain.project(np.array(pts)))
         return _route_state(sim, routes, v)
 
-    def velocities(self, sim: Simulation, state: State) -> NDArray[np.float64]:
-        return _follow(sim, state)
-
-    def waypoints(self, sim: Simulation, state: State) -> NDArray[np.float64]:
-        # In a non-convex area the agents route to their pattern's waypoints, not to
-        # the centroids (the default).
-        return _route_waypoints(state)
-
 
 @dataclass(frozen=True)
-class RandomWalk(Strategy):
+class RandomWalk(_OwnHeading):
     """A correlated random walk at each agent's speed, reproducible from ``seed``.
 
     Parameters
@@ -491,11 +495,6 @@ class RandomWalk(Strategy):
         state["direction"][...] = direction
         return state["speed"][:, None] * direction
 
-    def waypoints(self, sim: Simulation, state: State) -> None:
-        # Straight ahead (not the centroids, the default): in a non-convex area each
-        # agent heads for the free point nearest where its velocity takes it.
-        return None
-
 
 def _unit(v: NDArray[np.float64]) -> NDArray[np.float64]:
     norm = np.linalg.norm(v, axis=1, keepdims=True)
@@ -515,7 +514,7 @@ def _directions(ndim: int, count: int) -> NDArray[np.float64]:
 
 
 @dataclass(frozen=True)
-class Greedy(Strategy):
+class Greedy(_OwnHeading):
     """Each step, move to the reachable point where a search removes the most.
 
     Parameters
@@ -608,11 +607,6 @@ class Greedy(Strategy):
             team[i] = best
             seen = sight_of(i, best)
         return (team - p0) / dt
-
-    def waypoints(self, sim: Simulation, state: State) -> None:
-        # Straight ahead (not the centroids, the default): in a non-convex area each
-        # agent heads for the free point nearest where its velocity takes it.
-        return None
 
 
 STRATEGIES.update(
