@@ -2,6 +2,8 @@
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import gvsearch as gv
 from conftest import bump, random_positions, random_team
@@ -105,3 +107,60 @@ def test_mixed_teams_rank_near_ties_alike():
         b = gv.voronoi_pass(grid, pos, team, phi, backend="numpy")
         assert_same_pass(a, b)
         cases += 1
+
+
+@settings(max_examples=400, deadline=None)
+@given(
+    a=st.tuples(st.floats(-50, 0), st.floats(-50, 0)),
+    b=st.tuples(st.floats(1e-4, 1e3), st.floats(1e-4, 1e3)),
+    r=st.tuples(st.floats(0, 100), st.floats(0, 100)),
+    c=st.tuples(st.floats(-20, 20), st.floats(-20, 20)),
+    lo=st.floats(-20, 20),
+    length=st.floats(0, 10),
+    same_b=st.booleans(),
+)
+def test_a_dominated_row_candidate_loses_every_cell(a, b, r, c, lo, length, same_b):
+    """_dominated may drop agent j only if its score is below agent k's everywhere on the
+    row, as the kernel computes both; and where j is far below, it does drop it."""
+    from gvsearch.core._numba_kernel import _dominated
+
+    bj, bk = (b[0], b[0]) if same_b else b
+    hi = lo + length
+    z = np.concatenate([np.linspace(lo, hi, 257), [lo, hi]])
+    if bj != bk:  # the vertex of the difference, where a concave one peaks
+        z = np.append(z, np.clip((bj * c[0] - bk * c[1]) / (bj - bk), lo, hi))
+    sj = a[0] - bj * (r[0] + (z - c[0]) * (z - c[0]))
+    sk = a[1] - bk * (r[1] + (z - c[1]) * (z - c[1]))
+    dominated = _dominated(a[0], bj, r[0], c[0], a[1], bk, r[1], c[1], lo, hi)
+    if dominated:
+        assert np.all(sj < sk)
+    far = max(abs(lo - c[0]), abs(hi - c[0]), abs(lo - c[1]), abs(hi - c[1]))
+    size = abs(a[0]) + abs(a[1]) + (bj + bk) * (max(r) + far * far)
+    if np.max(sj - sk) < -1e-6 * size and bj <= bk:
+        assert dominated
+
+
+@pytest.mark.parametrize("ndim", [2, 3])
+@pytest.mark.parametrize("family", ["gaussian", "quadratic"])
+def test_row_narrowing_keeps_exact_ties_and_near_ties(ndim, family):
+    """Agents on cell centres and half-cells with equal or one-ulp-apart sensors: rows
+    whose candidates tie or nearly tie are narrowed without changing a label."""
+    rng = np.random.default_rng([ndim, family == "gaussian"])
+    if ndim == 2:
+        grid = gv.Grid([0.0, 0.0], [8.0, 8.0], (80, 80))
+    else:
+        grid = gv.Grid([0.0, 0.0, 0.0], [4.0, 4.0, 4.0], (20, 20, 40))
+    centres = [grid.axes[k] for k in range(ndim)]
+    for _ in range(4):
+        n = 40
+        pos = np.column_stack([rng.choice(ax, n) for ax in centres])
+        pos[: n // 2] += 0.05 * rng.integers(0, 2, (n // 2, ndim))  # half-cells
+        pos = np.unique(pos, axis=0)
+        if family == "quadratic":
+            team = [gv.QuadraticSensor()] * len(pos)
+        else:
+            alphas = 0.3 * np.array([1.0, 1.0 + 2.0**-40, 1.0 - 2.0**-52, 4.0])
+            team = [gv.GaussianSensor(0.7, float(rng.choice(alphas))) for _ in pos]
+        a = gv.voronoi_pass(grid, pos, team, grid.uniform(), backend="numba")
+        b = gv.voronoi_pass(grid, pos, team, grid.uniform(), backend="numpy")
+        assert_same_pass(a, b)

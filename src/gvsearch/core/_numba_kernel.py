@@ -102,6 +102,66 @@ def _candidates(src, n_src, box, pos, kind, pa, pb, r2max, log_space, out_idx, u
     return n
 
 
+# The relative size of the margin by which _dominated asks one score to stay below
+# another: far above the rounding of a few operations (about 1e-15), far below any
+# difference that decides a label.
+_DOMINANCE_MARGIN = 1e-12
+
+
+@numba.njit(cache=True, inline="always")
+def _dominated(aj, bj, rj, cj, ak, bk, rk, ck, lo, hi):
+    """Whether score ``s_j(z) = aj - bj (rj + (z - cj)^2)`` stays below ``s_k`` by a
+    margin for every ``z`` in ``[lo, hi]``, so that agent j can win no cell of the row.
+
+    ``D = s_j - s_k`` is a quadratic in z. Where it is convex (``bk >= bj``) its maximum
+    over the interval is at an end; where it is concave, the tangent at the (clamped)
+    vertex bounds it from above, which stays an upper bound however inexact the vertex
+    is. The margin is relative to the magnitude of every term involved, so that the
+    rounding of these expressions and of the kernel's own scores cannot turn the strict
+    comparison around: a dominated agent would lose every cell of the row to k.
+    """
+    fj = max(abs(lo - cj), abs(hi - cj))
+    fk = max(abs(lo - ck), abs(hi - ck))
+    size = abs(aj) + abs(ak) + bj * (rj + fj * fj) + bk * (rk + fk * fk)
+    if bk >= bj:
+        d_lo = (aj - bj * (rj + (lo - cj) ** 2)) - (ak - bk * (rk + (lo - ck) ** 2))
+        d_hi = (aj - bj * (rj + (hi - cj) ** 2)) - (ak - bk * (rk + (hi - ck) ** 2))
+        upper = max(d_lo, d_hi)
+    else:
+        m = min(max((bj * cj - bk * ck) / (bj - bk), lo), hi)
+        slope = 2.0 * (bk * (m - ck) - bj * (m - cj))
+        d_m = (aj - bj * (rj + (m - cj) ** 2)) - (ak - bk * (rk + (m - ck) ** 2))
+        upper = d_m + max(slope * (lo - m), slope * (hi - m))
+        size += abs(slope) * (hi - lo)
+    return upper < -_DOMINANCE_MARGIN * size
+
+
+@numba.njit(cache=True)
+def _references(scores, n, lo, hi):
+    """The best of the row candidates ``0..n-1`` at the row's two ends and its middle,
+    among those that reach the whole row: up to three positions, -1 where none.
+
+    The row runs from ``lo`` to ``hi`` along the contiguous axis; ``scores[m]`` holds
+    candidate m's score on it as ``(a, b, r, c, R^2)``: ``a - b (r + (z - c)^2)`` at
+    ``z`` within its squared range ``R^2``.
+    """
+    r0 = r1 = r2 = -1
+    for t in range(3):
+        z = lo if t == 0 else (hi if t == 2 else 0.5 * (lo + hi))
+        best = _NEG_INF
+        arg = -1
+        for m in range(n):
+            r, c = scores[m, 2], scores[m, 3]
+            far = max(abs(lo - c), abs(hi - c))
+            s = scores[m, 0] - scores[m, 1] * (r + (z - c) ** 2)
+            if r + far * far <= scores[m, 4] and s > best:
+                best = s
+                arg = m
+        if arg != r0 and arg != r1:
+            r0, r1, r2 = arg, r0, r1
+    return r0, r1, r2
+
+
 @numba.njit(cache=True)
 def _count_inside(mask, x0, x1, y0, y1, z0, z1):
     """Number of cells of the box ``[x0, x1) x [y0, y1) x [z0, z1)`` inside the mask."""
@@ -362,6 +422,10 @@ def _sweep_chunk(c, n_chunks, geom, team, fields, flags, s0, s1):
     tidx = np.empty(n_agents, dtype=np.int64)
     ridx = np.empty(n_agents, dtype=np.int64)
     ub = np.empty(n_agents)
+    scores = np.empty((n_agents, 5))
+    # Rows are narrowed by their scores (_narrow_row) where the ranking compares log f
+    # or -r^2, not where it compares f itself: exp may round distinct scores to one.
+    narrowable = log_space or np.all(kind == KIND_QUADRATIC)
     box = np.empty(6)
     n_row = tile[2]
     # Rows of a block: segments of its rows, one per tile along the contiguous axis.
@@ -456,6 +520,39 @@ def _sweep_chunk(c, n_chunks, geom, team, fields, flags, s0, s1):
                                 nr = _candidates(
                                     tidx, nt, box, pos, kind, pa, pb, r2max, log_space, ridx, ub
                                 )
+                                if nr > 1 and narrowable:
+                                    # The bounds above compare one agent's value at the
+                                    # row's nearest point with another's at its farthest,
+                                    # which keeps many agents that win no cell: drop those
+                                    # that a reference beats on the whole row. Written out
+                                    # here, not in a helper that takes arrays: see _tile.
+                                    for m in range(nr):
+                                        j = ridx[m]
+                                        quadratic = kind[j] == KIND_QUADRATIC
+                                        ex = ax[ix] - pos[j, 0]
+                                        ey = ay[iy] - pos[j, 1]
+                                        # A quadratic sensor's score -r^2: a = 0, b = 1.
+                                        scores[m, 0] = 0.0 if quadratic else pa[j]
+                                        scores[m, 1] = 1.0 if quadratic else pb[j]
+                                        scores[m, 2] = ex * ex + ey * ey
+                                        scores[m, 3] = pos[j, 2]
+                                        scores[m, 4] = r2max[j]
+                                    lo, hi = az[z0], az[z1 - 1]
+                                    r0, r1, r2 = _references(scores, nr, lo, hi)
+                                    keep = 0
+                                    for m in range(nr):
+                                        beaten = False
+                                        for k in (r0, r1, r2):
+                                            if k >= 0 and m != r0 and m != r1 and m != r2:
+                                                beaten |= _dominated(
+                                                    scores[m, 0], scores[m, 1], scores[m, 2],
+                                                    scores[m, 3], scores[k, 0], scores[k, 1],
+                                                    scores[k, 2], scores[k, 3], lo, hi,
+                                                )  # fmt: skip
+                                        # In place: entry m is read before it is written.
+                                        ridx[keep] = ridx[m]
+                                        keep += not beaten
+                                    nr = keep
                             else:
                                 nr = nt
                                 ridx[0] = tidx[0]
