@@ -7,6 +7,7 @@ grids, teams or workspaces; this adapter is the one place that builds them.
 from __future__ import annotations
 
 from functools import lru_cache
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -46,6 +47,40 @@ def _sizes(sizes: tuple[int, int, int]) -> NDArray[np.int64]:
     return _read_only(np.array(sizes, dtype=np.int64), (3,))
 
 
+class _Geometry(NamedTuple):
+    """What the kernel needs of a grid and a workspace, prepared once per workspace."""
+
+    d: int
+    shape3: tuple[int, ...]
+    geom: tuple[NDArray, ...]  # (ax, ay, az, tile, block), as fused_pass documents it
+    labels: NDArray[np.int32]  # the workspace's buffers, in the padded 3-D shape
+    value: NDArray[np.float64]
+    no_phi: NDArray[np.float64]
+    no_mask: NDArray[np.uint8]
+    serial: bool
+
+
+def _geometry(grid: Grid, ws: Workspace) -> _Geometry:
+    d = grid.ndim
+    # The kernel's grid is 3-D with its last axis contiguous: a 2-D grid gets a unit
+    # axis in front, so that its rows stay the kernel's rows.
+    pad = (1,) * (3 - d)
+    shape3 = pad + grid.shape
+    tile = _sizes(pad + (config.TILE_2D if d == 2 else config.TILE_3D))
+    block = _sizes(pad + (config.BLOCK_2D if d == 2 else config.BLOCK_3D))
+    no_phi, no_mask = _stand_ins(int(tile[2]))
+    return _Geometry(
+        d=d,
+        shape3=shape3,
+        geom=(*(_FLAT,) * (3 - d), *grid.axes, tile, block),
+        labels=ws.labels.reshape(shape3),
+        value=ws.value.reshape(shape3),
+        no_phi=no_phi,
+        no_mask=no_mask,
+        serial=grid.n_cells < config.PARALLEL_MIN_CELLS,
+    )
+
+
 def numba_pass(
     grid: Grid,
     pos: NDArray[np.float64],
@@ -60,56 +95,50 @@ def numba_pass(
     Cells outside ``mask`` are labelled :data:`OUTSIDE` by the kernel and count in no
     sum; their density is passed through unchanged (the callers set it to zero).
     """
-    import numba
-
-    from ._numba_kernel import fused_pass, fused_pass_serial
-
+    if ws is None:
+        ws = Workspace(grid)
+    # Keyed by the tunables too: they may change between passes (see config).
+    key = ("numba", config.TILE_2D, config.TILE_3D, config.BLOCK_2D, config.BLOCK_3D)
+    g = ws.prepared.get(key)
+    if g is None:
+        g = ws.prepared[key] = _geometry(grid, ws)
     n, d = pos.shape
-    # The kernel's grid is 3-D with its last axis contiguous: a 2-D grid gets a unit
-    # axis in front, so that its rows stay the kernel's rows.
-    pad = (1,) * (3 - d)
-    shape3 = pad + grid.shape
     pos3 = np.zeros((n, 3))
     pos3[:, 3 - d :] = pos
     assert team.compiled is not None  # the registry sends only compiled teams here
-    if ws is None:
-        ws = Workspace(grid)
-    labels = ws.labels.reshape(shape3)
-    value = ws.value.reshape(shape3)
     has_phi = phi is not None
     searching = do_search and has_phi
-    tile = _sizes(pad + (config.TILE_2D if d == 2 else config.TILE_3D))
-    block = _sizes(pad + (config.BLOCK_2D if d == 2 else config.BLOCK_3D))
-    no_phi, no_mask = _stand_ins(int(tile[2]))
-    phi3 = no_phi if phi is None else _read_only(phi, shape3)
-    phi_out = ws.phi_out(phi).reshape(shape3) if do_search and phi is not None else _NO_OUTPUT
+    phi3 = g.no_phi if phi is None else _read_only(phi, g.shape3)
+    phi_out = ws.phi_out(phi).reshape(g.shape3) if do_search and phi is not None else _NO_OUTPUT
     # A bool array is already 0/1 bytes: reading it as uint8 copies nothing.
     mask3 = (
-        no_mask
+        g.no_mask
         if mask is None
-        else _read_only(np.asarray(mask, dtype=np.bool_).view(np.uint8), shape3)
+        else _read_only(np.asarray(mask, dtype=np.bool_).view(np.uint8), g.shape3)
     )
-    geom = (*(_FLAT,) * (3 - d), *grid.axes, tile, block)
-    fields = (phi3, labels, value, phi_out, mask3)
+    fields = (phi3, g.labels, g.value, phi_out, mask3)
     flags = (team.log_space, has_phi, searching, mask is not None)
-    if grid.n_cells < config.PARALLEL_MIN_CELLS:
-        s0, s1, h_sum = fused_pass_serial(geom, (pos3, *team.compiled), fields, flags)
+    if g.serial:
+        s0, s1, h_sum = _kernel().fused_pass_serial(g.geom, (pos3, *team.compiled), fields, flags)
     else:
+        import numba
+
         if config.NUM_THREADS is not None:
             numba.set_num_threads(config.NUM_THREADS)
-        s0, s1, h_sum = fused_pass(
-            geom,
+        s0, s1, h_sum = _kernel().fused_pass(
+            g.geom,
             (pos3, *team.compiled),
             fields,
             flags,
             config.CHUNKS_PER_THREAD * numba.get_num_threads(),
         )
     out_phi = phi_out.reshape(grid.shape) if searching else phi
-    return (
-        labels.reshape(grid.shape),
-        value.reshape(grid.shape),
-        out_phi,
-        s0,
-        np.ascontiguousarray(s1[:, 3 - d :]),
-        float(h_sum),
-    )
+    return ws.labels, ws.value, out_phi, s0, s1[:, 3 - d :], float(h_sum)
+
+
+@lru_cache(maxsize=1)
+def _kernel():
+    # Imported on the first pass, not with the package: numba compiles or loads it.
+    from . import _numba_kernel
+
+    return _numba_kernel

@@ -327,8 +327,9 @@ def evaluate(
         grid, pos, team, rho, domain.mask, search, workspace, *seen
     )
     dv = grid.cell_volume
-    safe = np.where(s0 > 0, s0, 1.0)
-    cent = np.where((s0 > 0)[:, None], pos + s1 / safe[:, None], pos)
+    # An agent without mass (s0 >= 0) has no first moment either: dividing its zeros by
+    # 1 keeps C = p. (Two cheap operations: on a small grid this line shows in a pass.)
+    cent = pos + s1 / (s0 + (s0 == 0))[:, None]
     part = Partition(grid=grid, positions=pos, labels=labels, value=value)
     return PassResult(
         partition=part,
