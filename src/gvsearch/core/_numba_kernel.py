@@ -102,6 +102,41 @@ def _candidates(src, n_src, box, pos, kind, pa, pb, r2max, log_space, out_idx, u
     return n
 
 
+@numba.njit(cache=True)
+def _row_candidates(
+    src, n_src, qx, qy, zn2, zf2, pos, kind, pa, pb, r2max, log_space, out_idx, ub
+):
+    """:func:`_candidates` for one row of a tile: the row's fixed coordinates ``qx, qy``,
+    and each candidate's squared distances along the row to its nearest and farthest
+    cell, ``zn2[m]`` and ``zf2[m]``, which every row of the tile shares.
+
+    The same bounds from the same floating-point expressions as :func:`_candidates`
+    with a box of one row (``dx * dx + dy * dy + dz * dz``, the fixed axes first), for
+    less work per row; ``out_idx`` receives the survivors, ``ub`` is scratch space.
+    """
+    best_lb = _NEG_INF
+    for m in range(n_src):
+        j = src[m]
+        ex = qx - pos[j, 0]
+        ey = qy - pos[j, 1]
+        fixed = ex * ex + ey * ey
+        dmin2 = fixed + zn2[m]
+        if dmin2 > r2max[j]:
+            ub[m] = _NEG_INF
+            continue
+        ub[m] = _score(kind[j], pa[j], pb[j], dmin2, log_space)
+        dmax2 = fixed + zf2[m]
+        if dmax2 <= r2max[j]:
+            best_lb = max(best_lb, _score(kind[j], pa[j], pb[j], dmax2, log_space))
+    n = 0
+    for m in range(n_src):
+        u = ub[m]
+        if u != _NEG_INF and u >= best_lb:
+            out_idx[n] = src[m]
+            n += 1
+    return n
+
+
 # The relative size of the margin by which _dominated asks one score to stay below
 # another: far above the rounding of a few operations (about 1e-15), far below any
 # difference that decides a label.
@@ -422,6 +457,8 @@ def _sweep_chunk(c, n_chunks, geom, team, fields, flags, s0, s1):
     tidx = np.empty(n_agents, dtype=np.int64)
     ridx = np.empty(n_agents, dtype=np.int64)
     ub = np.empty(n_agents)
+    zn2 = np.empty(n_agents)
+    zf2 = np.empty(n_agents)
     scores = np.empty((n_agents, 5))
     # Rows are narrowed by their scores (_narrow_row) where the ranking compares log f
     # or -r^2, not where it compares f itself: exp may round distinct scores to one.
@@ -500,6 +537,12 @@ def _sweep_chunk(c, n_chunks, geom, team, fields, flags, s0, s1):
                         j = tidx[m]
                         px, py, pz = pos[j, 0], pos[j, 1], pos[j, 2]
                         mode[j] = _tile_mode(kind[j], log_space, pa[j], pb[j], px, py, pz, box)
+                        # Distances along the rows to the nearest and farthest cell,
+                        # as _candidates computes them: the same for every row.
+                        dz = max(box[4] - pz, 0.0, pz - box[5])
+                        zn2[m] = dz * dz
+                        dz = max(abs(pz - box[4]), abs(box[5] - pz))
+                        zf2[m] = dz * dz
                         if mode[j] == _SPLIT:
                             # The in-row factor of the node function: every row of the
                             # tile has the same in-row offsets.
@@ -515,11 +558,10 @@ def _sweep_chunk(c, n_chunks, geom, team, fields, flags, s0, s1):
                     for ix in range(x0, x1):
                         for iy in range(y0, y1):
                             if nt > 1:
-                                box[0], box[1] = ax[ix], ax[ix]
-                                box[2], box[3] = ay[iy], ay[iy]
-                                nr = _candidates(
-                                    tidx, nt, box, pos, kind, pa, pb, r2max, log_space, ridx, ub
-                                )
+                                nr = _row_candidates(
+                                    tidx, nt, ax[ix], ay[iy], zn2, zf2, pos, kind, pa, pb,
+                                    r2max, log_space, ridx, ub,
+                                )  # fmt: skip
                                 if nr > 1 and narrowable:
                                     # The bounds above compare one agent's value at the
                                     # row's nearest point with another's at its farthest,
