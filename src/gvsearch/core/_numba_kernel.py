@@ -482,6 +482,8 @@ def _sweep_chunk(c, n_chunks, geom, team, fields, flags, s0, s1):
     c_eb = np.empty(cap)
     mode = np.zeros(n_agents, dtype=np.int64)
     erow = np.empty((n_agents, bz))
+    # The block whose tiles erow[j, zt-th tile's cells] was computed for, per agent.
+    erow_block = np.full((n_agents, block[2]), -1, dtype=np.int64)
     best = np.empty((2, n_row))
     slot = np.empty((2, n_row), dtype=np.int64)
     fval = np.empty((2, n_row))
@@ -543,9 +545,12 @@ def _sweep_chunk(c, n_chunks, geom, team, fields, flags, s0, s1):
                         zn2[m] = dz * dz
                         dz = max(abs(pz - box[4]), abs(box[5] - pz))
                         zf2[m] = dz * dz
-                        if mode[j] == _SPLIT:
+                        zt = (z0 - bz0) // tile[2]
+                        if mode[j] == _SPLIT and erow_block[j, zt] != b:
                             # The in-row factor of the node function: every row of the
-                            # tile has the same in-row offsets.
+                            # tile has the same in-row offsets, and so has every tile of
+                            # the block with the same cells along the rows.
+                            erow_block[j, zt] = b
                             for iz in range(z0, z1):
                                 d = az[iz] - pz
                                 erow[j, iz - bz0] = math.exp(-pb[j] * (d * d))
