@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Callable
+from functools import lru_cache
 from typing import Any, Literal, NamedTuple, get_args
 
 import numpy as np
@@ -52,9 +53,16 @@ def _numpy(*args: Any) -> PassOutput:
 
 
 def _numba(*args: Any) -> PassOutput:
+    return PassOutput(*_numba_pass()(*args))
+
+
+@lru_cache(maxsize=1)
+def _numba_pass() -> Callable[..., tuple]:
+    # Imported once, on the first pass: an import statement per pass costs microseconds,
+    # a measurable share of a pass on a small grid.
     from ._numba_backend import numba_pass
 
-    return PassOutput(*numba_pass(*args))
+    return numba_pass
 
 
 #: Backend name -> pass function ``(grid, pos, team, phi, mask, do_search, workspace)``;
