@@ -27,7 +27,6 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.sparse.csgraph import minimum_spanning_tree
 
 from .._validate import check_number
 from ..core._partition import partition
@@ -440,6 +439,10 @@ def comm_ranges(
         raise ValueError(
             f"positions must have shape (n_times, n_agents, {domain.ndim}), got {traj.shape}"
         )
+    # Here, not at module top: scipy.sparse is a fifth of a second that importing the
+    # package (and every run) would otherwise pay for this one function.
+    from scipy.sparse.csgraph import minimum_spanning_tree
+
     team = check_sensors(sensors, traj.shape[1])
     n_times, n = traj.shape[:2]
     out = {k: np.zeros(n_times) for k in ("delaunay", "cells", "connected")}
