@@ -1,24 +1,33 @@
 """What importing the package costs: ``import gvsearch`` loads none of the heavy
-dependencies, and every public name still resolves on first use."""
+dependencies, every public name still resolves on first use, and the command line loads
+what a command needs only when it runs."""
 
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
 import gvsearch
 
+EXAMPLE = Path(__file__).parent.parent / "examples" / "paper_case1_hcds.toml"
+
 #: Each is a tenth of a second or more to import; ``import gvsearch`` needs none of them.
 HEAVY = ("numba", "matplotlib", "scipy", "pydantic", "pandas", "xarray", "dask")
 
 
-def loaded_after(code: str) -> set[str]:
-    """The top-level packages in sys.modules after running ``code`` in a fresh interpreter."""
-    probe = f"{code}\nimport sys\nprint(*sorted({{m.split('.')[0] for m in sys.modules}}))"
+def modules_after(code: str) -> set[str]:
+    """sys.modules after running ``code`` in a fresh interpreter."""
+    probe = f"{code}\nimport sys\nprint(*sys.modules)"
     proc = subprocess.run(
         [sys.executable, "-c", probe], capture_output=True, text=True, check=True
     )
     return set(proc.stdout.split())
+
+
+def loaded_after(code: str) -> set[str]:
+    """The top-level packages in sys.modules after running ``code`` in a fresh interpreter."""
+    return {m.split(".")[0] for m in modules_after(code)}
 
 
 def test_import_loads_no_heavy_dependency():
@@ -47,3 +56,25 @@ def test_every_public_name_resolves(name):
 def test_unknown_name_is_an_attribute_error():
     with pytest.raises(AttributeError, match="no attribute 'not_a_name'"):
         gvsearch.not_a_name  # noqa: B018
+
+
+def test_command_line_help_loads_no_heavy_dependency():
+    code = (
+        "from gvsearch.cli import app\n"
+        "try:\n    app(['--help'], prog_name='gvsearch')\nexcept SystemExit:\n    pass"
+    )
+    assert not loaded_after(code) & set(HEAVY)
+
+
+def test_a_run_loads_nothing_it_does_not_use(tmp_path):
+    code = (
+        "from gvsearch.cli import app\n"
+        f"args = ['run', {str(EXAMPLE)!r}, '--out', {str(tmp_path / 'out')!r}, '-q']\n"
+        "try:\n    app(args, prog_name='gvsearch')\nexcept SystemExit as e:\n"
+        "    assert not e.code, e.code"
+    )
+    loaded = modules_after(code)
+    assert "gvsearch.runs._runner" in loaded and (tmp_path / "out" / "result.nc").is_file()
+    unused = ("gvsearch.decentralized", "gvsearch.studies._sweep", "scipy.sparse", "pandas")
+    unused += ("xarray", "dask")
+    assert not {m for m in loaded if m.startswith(unused)}

@@ -16,8 +16,9 @@ a command or script pays only for the submodules it touches (numba, matplotlib, 
 pydantic are each tenths of a second).
 """
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from ._lazy import lazy_attributes
 
 if TYPE_CHECKING:
     from ._io import OutputBusyError, OutputError
@@ -101,60 +102,44 @@ __all__ = [
     "voronoi_pass",
 ]
 
-#: Each public name and the submodule (relative to this package) that defines it.
-_LAZY = {
-    "OutputBusyError": "._io",
-    "OutputError": "._io",
-    "CustomSensor": ".core",
-    "GaussianSensor": ".core",
-    "Partition": ".core",
-    "PassResult": ".core",
-    "QuadraticSensor": ".core",
-    "Sensor": ".core",
-    "centroids": ".core",
-    "check_positions": ".core",
-    "gradient": ".core",
-    "objective": ".core",
-    "partition": ".core",
-    "search": ".core",
-    "voronoi_pass": ".core",
-    "Agent": ".decentralized",
-    "SearchResult": ".results",
-    "run": ".runs",
-    "Scenario": ".scenarios",
-    "ScenarioError": ".scenarios",
-    "load_scenario": ".scenarios",
-    "Area": ".space",
-    "AreaError": ".space",
-    "Box": ".space",
-    "Domain": ".space",
-    "Grid": ".space",
-    "HCDS": ".strategies",
-    "HSDS": ".strategies",
-    "ConstantSpeed": ".strategies",
-    "ControlLaw": ".strategies",
-    "Progress": ".strategies",
-    "Proportional": ".strategies",
-    "Saturated": ".strategies",
-    "Simulation": ".strategies",
-    "SimulationOptions": ".strategies",
-    "Strategy": ".strategies",
-    "simulate": ".strategies",
-    "SweepError": ".studies",
-    "sweep": ".studies",
-}
-
-
-def __getattr__(name: str) -> Any:
-    try:
-        module = _LAZY[name]
-    except KeyError:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}") from None
-    value = getattr(importlib.import_module(module, __name__), name)
-    # Cached in the module namespace, so __getattr__ runs once per name.
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_attributes(
+    __name__,
+    {
+        "._io": ("OutputBusyError", "OutputError"),
+        ".core": (
+            "CustomSensor",
+            "GaussianSensor",
+            "Partition",
+            "PassResult",
+            "QuadraticSensor",
+            "Sensor",
+            "centroids",
+            "check_positions",
+            "gradient",
+            "objective",
+            "partition",
+            "search",
+            "voronoi_pass",
+        ),
+        ".decentralized": ("Agent",),
+        ".results": ("SearchResult",),
+        ".runs": ("run",),
+        ".scenarios": ("Scenario", "ScenarioError", "load_scenario"),
+        ".space": ("Area", "AreaError", "Box", "Domain", "Grid"),
+        ".strategies": (
+            "HCDS",
+            "HSDS",
+            "ConstantSpeed",
+            "ControlLaw",
+            "Progress",
+            "Proportional",
+            "Saturated",
+            "Simulation",
+            "SimulationOptions",
+            "Strategy",
+            "simulate",
+        ),
+        ".studies": ("SweepError", "sweep"),
+    },
+    __all__,
+)

@@ -14,8 +14,7 @@ import typer
 from rich.console import Console
 
 from .._io import OutputError, read_manifest, record_outputs
-from ..scenarios._scenario import ScenarioError, load_scenario
-from ..studies._sweep import MAX_RUNS
+from ..studies._limits import MAX_RUNS
 
 if TYPE_CHECKING:
     from ..results._result import SearchResult
@@ -147,6 +146,7 @@ def run(
     """
     from ..runs._runner import RunInterrupted
     from ..runs._runner import run as run_scenario
+    from ..scenarios._scenario import ScenarioError
 
     _agg()
     if resume is not None:
@@ -234,7 +234,7 @@ def validate(
     """Check a scenario file, or a sweep file (one with a [sweep] table) and every
     scenario it builds, without running anything; exits 2 naming every bad key.
     """
-    from ..scenarios._scenario import read_toml
+    from ..scenarios._scenario import ScenarioError, load_scenario, read_toml
 
     try:
         is_sweep = "sweep" in read_toml(scenario, "scenario", ScenarioError)
@@ -596,6 +596,7 @@ def targets(
 
     from ..runs._outputs import _write_csv
     from ..runs._runner import run as run_scenario
+    from ..scenarios._scenario import ScenarioError, load_scenario
     from ..studies._targets import check_targets
 
     try:
@@ -656,6 +657,7 @@ def compare(
     greedy) on the same team, speeds and horizon; write compare.csv, compare.png,
     compare.md and one run folder per strategy into OUT.
     """
+    from ..scenarios._scenario import ScenarioError
     from ..studies._compare import compare as run_compare
 
     _agg()
@@ -701,6 +703,7 @@ def bench(
     scikit-learn's Lloyd step (install the `bench` extra for it), and print a table of
     medians, ratios and whether each target is met."""
     from ..bench._bench import TABLE_HEADER, load_warning, machine, run_benchmarks
+    from ..scenarios._scenario import ScenarioError
 
     for key, value in machine().items():
         typer.echo(f"{key}: {value}")
@@ -774,6 +777,7 @@ def ros2(
     and listens to its peers'. Needs the ros extra: pip install "gvsearch[ros]".
     """
     from ..ros import NodeConfig, RosUnavailable, run_robots
+    from ..scenarios._scenario import ScenarioError, load_scenario
 
     try:
         sc = load_scenario(scenario)

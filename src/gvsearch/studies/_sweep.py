@@ -55,6 +55,7 @@ from ..scenarios._scenario import (
     load_scenario,
     read_toml,
 )
+from ._limits import MAX_RUNS
 from ._stats import METRICS
 
 __all__ = ["MAX_RUNS", "METRICS", "SweepError", "SweepRun", "SweepWarning", "load_sweep", "sweep"]
@@ -152,10 +153,6 @@ def _run_id(params: dict[str, Any], replicate: int, resolved: dict[str, Any]) ->
     key = {"params": params, "replicate": replicate, "scenario": resolved}
     text = json.dumps(key, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()[:16]
-
-
-#: Default largest sweep :func:`load_sweep` builds; ``max_runs`` raises it.
-MAX_RUNS = 100_000
 
 
 def load_sweep(path: str | os.PathLike[str], *, max_runs: int = MAX_RUNS) -> list[SweepRun]:
