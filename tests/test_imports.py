@@ -76,5 +76,5 @@ def test_a_run_loads_nothing_it_does_not_use(tmp_path):
     loaded = modules_after(code)
     assert "gvsearch.runs._runner" in loaded and (tmp_path / "out" / "result.nc").is_file()
     unused = ("gvsearch.decentralized", "gvsearch.studies._sweep", "scipy.sparse", "pandas")
-    unused += ("xarray", "dask")
+    unused += ("xarray", "dask", "matplotlib.pyplot", "scipy.spatial")
     assert not {m for m in loaded if m.startswith(unused)}

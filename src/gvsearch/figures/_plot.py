@@ -22,7 +22,6 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
 
 import matplotlib
-import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib import patheffects
 from matplotlib.axes import Axes
@@ -82,12 +81,16 @@ def agent_colors(n: int) -> list[str]:
     """One colour per agent: Okabe-Ito first, then a 20-colour qualitative map."""
     if n <= len(OKABE_ITO):
         return list(OKABE_ITO[:n])
-    cmap = plt.get_cmap("tab20")
+    cmap = matplotlib.colormaps["tab20"]
     return [matplotlib.colors.to_hex(cmap(i % 20)) for i in range(n)]
 
 
 def _axes(ax: Axes | None) -> Axes:
     if ax is None:
+        # Here, not at module top: callers that pass ``ax=`` (the run folder's figures)
+        # draw on plain Figures and need no pyplot backend or figure registry.
+        import matplotlib.pyplot as plt
+
         _, ax = plt.subplots(figsize=(5.5, 5))
     return ax
 
