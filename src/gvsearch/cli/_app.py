@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import gc
 import shlex
 import time
 import warnings
@@ -740,7 +741,20 @@ def _options(
 
 def main() -> None:
     """Entry point of the ``gvsearch`` script."""
-    app(prog_name="gvsearch")
+    # A command's imports (numba's type system, pydantic's models, matplotlib's artists)
+    # build hundreds of thousands of objects that live until the process ends, and each
+    # full collection searches them all for cycles: a tenth of a short run's time. Full
+    # collections a tenth as often; the young generations are collected as usual.
+    young, middle, full = gc.get_threshold()
+    gc.set_threshold(young, middle, 10 * full)
+    try:
+        app(prog_name="gvsearch")
+    finally:
+        # Everything is written and closed by now. Shutting down, the interpreter would
+        # first search the whole heap (numba's and matplotlib's hundreds of thousands of
+        # objects) for garbage cycles: a fifth of a short run's time, for nothing, since
+        # the process is ending. Frozen objects are left out of that search.
+        gc.freeze()
 
 
 if __name__ == "__main__":
