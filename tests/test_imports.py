@@ -66,15 +66,20 @@ def test_command_line_help_loads_no_heavy_dependency():
     assert not loaded_after(code) & set(HEAVY)
 
 
-def test_a_run_loads_nothing_it_does_not_use(tmp_path):
+@pytest.mark.parametrize("figures", [True, False], ids=["figures", "no-figures"])
+def test_a_run_loads_nothing_it_does_not_use(tmp_path, figures):
+    flag = "--figures" if figures else "--no-figures"
     code = (
         "from gvsearch.cli import app\n"
-        f"args = ['run', {str(EXAMPLE)!r}, '--out', {str(tmp_path / 'out')!r}, '-q']\n"
+        f"args = ['run', {str(EXAMPLE)!r}, '--out', {str(tmp_path / 'out')!r}, '-q', {flag!r}]\n"
         "try:\n    app(args, prog_name='gvsearch')\nexcept SystemExit as e:\n"
         "    assert not e.code, e.code"
     )
     loaded = modules_after(code)
     assert "gvsearch.runs._runner" in loaded and (tmp_path / "out" / "result.nc").is_file()
+    assert ("matplotlib.figure" in loaded) == figures
     unused = ("gvsearch.decentralized", "gvsearch.studies._sweep", "scipy.sparse", "pandas")
     unused += ("xarray", "dask", "matplotlib.pyplot", "scipy.spatial")
+    if not figures:
+        unused += ("matplotlib",)
     assert not {m for m in loaded if m.startswith(unused)}

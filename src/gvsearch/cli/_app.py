@@ -149,7 +149,8 @@ def run(
     from ..runs._runner import run as run_scenario
     from ..scenarios._scenario import ScenarioError
 
-    _agg()
+    if figures:  # --no-figures needs no matplotlib at all
+        _agg()
     if resume is not None:
         out = resume
     elif scenario is None or out is None:
