@@ -13,7 +13,7 @@ and run folders), ``figures``, ``studies`` (sweeps), ``paper`` (the reproduction
 
 The names below are imported on first use (PEP 562): ``import gvsearch`` stays cheap, and
 a command or script pays only for the submodules it touches (numba, matplotlib, scipy and
-pydantic are each tenths of a second).
+pydantic take a tenth of a second or more each).
 """
 
 from typing import TYPE_CHECKING

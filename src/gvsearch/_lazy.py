@@ -1,8 +1,8 @@
 """Package attributes imported on first use (PEP 562).
 
 A package ``__init__`` that re-exports from heavy submodules (numba, matplotlib, scipy,
-pydantic: tenths of a second each) hands its names to :func:`lazy_attributes` instead of
-importing them, so importing the package costs only what is used.
+pydantic: a tenth of a second or more each) hands its names to :func:`lazy_attributes`
+instead of importing them, so importing the package costs only what is used.
 """
 
 from __future__ import annotations
