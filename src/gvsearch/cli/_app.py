@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import gc
 import shlex
 import time
 import warnings
@@ -14,8 +15,7 @@ import typer
 from rich.console import Console
 
 from .._io import OutputError, read_manifest, record_outputs
-from ..scenarios._scenario import ScenarioError, load_scenario
-from ..studies._sweep import MAX_RUNS
+from ..studies._limits import MAX_RUNS
 
 if TYPE_CHECKING:
     from ..results._result import SearchResult
@@ -147,8 +147,10 @@ def run(
     """
     from ..runs._runner import RunInterrupted
     from ..runs._runner import run as run_scenario
+    from ..scenarios._scenario import ScenarioError
 
-    _agg()
+    if figures:  # --no-figures needs no matplotlib at all
+        _agg()
     if resume is not None:
         out = resume
     elif scenario is None or out is None:
@@ -234,7 +236,7 @@ def validate(
     """Check a scenario file, or a sweep file (one with a [sweep] table) and every
     scenario it builds, without running anything; exits 2 naming every bad key.
     """
-    from ..scenarios._scenario import read_toml
+    from ..scenarios._scenario import ScenarioError, load_scenario, read_toml
 
     try:
         is_sweep = "sweep" in read_toml(scenario, "scenario", ScenarioError)
@@ -596,6 +598,7 @@ def targets(
 
     from ..runs._outputs import _write_csv
     from ..runs._runner import run as run_scenario
+    from ..scenarios._scenario import ScenarioError, load_scenario
     from ..studies._targets import check_targets
 
     try:
@@ -656,6 +659,7 @@ def compare(
     greedy) on the same team, speeds and horizon; write compare.csv, compare.png,
     compare.md and one run folder per strategy into OUT.
     """
+    from ..scenarios._scenario import ScenarioError
     from ..studies._compare import compare as run_compare
 
     _agg()
@@ -701,6 +705,7 @@ def bench(
     scikit-learn's Lloyd step (install the `bench` extra for it), and print a table of
     medians, ratios and whether each target is met."""
     from ..bench._bench import TABLE_HEADER, load_warning, machine, run_benchmarks
+    from ..scenarios._scenario import ScenarioError
 
     for key, value in machine().items():
         typer.echo(f"{key}: {value}")
@@ -737,7 +742,20 @@ def _options(
 
 def main() -> None:
     """Entry point of the ``gvsearch`` script."""
-    app(prog_name="gvsearch")
+    # A command's imports (numba's type system, pydantic's models, matplotlib's artists)
+    # build hundreds of thousands of objects that live until the process ends, and each
+    # full collection searches them all for cycles: a tenth of a short run's time. Full
+    # collections a tenth as often; the young generations are collected as usual.
+    young, middle, full = gc.get_threshold()
+    gc.set_threshold(young, middle, 10 * full)
+    try:
+        app(prog_name="gvsearch")
+    finally:
+        # Everything is written and closed by now. Shutting down, the interpreter would
+        # first search the whole heap (numba's and matplotlib's hundreds of thousands of
+        # objects) for garbage cycles: a fifth of a short run's time, for nothing, since
+        # the process is ending. Frozen objects are left out of that search.
+        gc.freeze()
 
 
 if __name__ == "__main__":
@@ -774,6 +792,7 @@ def ros2(
     and listens to its peers'. Needs the ros extra: pip install "gvsearch[ros]".
     """
     from ..ros import NodeConfig, RosUnavailable, run_robots
+    from ..scenarios._scenario import ScenarioError, load_scenario
 
     try:
         sc = load_scenario(scenario)
