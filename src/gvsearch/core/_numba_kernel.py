@@ -496,6 +496,8 @@ def _sweep_chunk(c, n_chunks, geom, team, fields, flags, s0, s1):
     value1 = value.reshape(value.size)
     out1 = phi_out.reshape(phi_out.size) if do_search else np.empty(n_row)
     mask1 = mask.reshape(mask.size)
+    # The negative labels typed int64, not literals: one compilation of _fill for both.
+    outside, unreached = np.int64(OUTSIDE), np.int64(UNREACHED)
     h_acc = 0.0
     for b in range(c, nbx * nby * nbz, n_chunks):
         # Blocks are numbered in C order over (nbx, nby, nbz), like the cells, so that
@@ -507,14 +509,17 @@ def _sweep_chunk(c, n_chunks, geom, team, fields, flags, s0, s1):
         by1 = min(by0 + by, ny)
         bz1 = min(bz0 + bz, nz)
         if has_mask and _count_inside(mask, bx0, bx1, by0, by1, bz0, bz1) == 0:
-            _fill(fields, do_search, OUTSIDE, bx0, bx1, by0, by1, bz0, bz1)
+            _fill(fields, do_search, outside, bx0, bx1, by0, by1, bz0, bz1)
             continue
         box[0], box[1] = ax[bx0], ax[bx1 - 1]
         box[2], box[3] = ay[by0], ay[by1 - 1]
         box[4], box[5] = az[bz0], az[bz1 - 1]
         nb = _candidates(everyone, n_agents, box, pos, kind, pa, pb, r2max, log_space, bidx, ub)
-        n_seg = 0
-        used = 0
+        # Typed int64 from the start: a literal 0 reaching _tile or _grown while numba
+        # infers the loop's types compiles a specialization of each for the literal,
+        # seconds of a first run for code that never runs.
+        n_seg = np.int64(0)
+        used = np.int64(0)
         for x0 in range(bx0, bx1, tile[0]):
             x1 = min(x0 + tile[0], bx1)
             for y0 in range(by0, by1, tile[1]):
@@ -525,7 +530,7 @@ def _sweep_chunk(c, n_chunks, geom, team, fields, flags, s0, s1):
                     if has_mask:
                         inside = _count_inside(mask, x0, x1, y0, y1, z0, z1)
                         if inside == 0:
-                            _fill(fields, do_search, OUTSIDE, x0, x1, y0, y1, z0, z1)
+                            _fill(fields, do_search, outside, x0, x1, y0, y1, z0, z1)
                             continue
                         check_mask = inside < (x1 - x0) * (y1 - y0) * (z1 - z0)
                     box[0], box[1] = ax[x0], ax[x1 - 1]
@@ -533,7 +538,7 @@ def _sweep_chunk(c, n_chunks, geom, team, fields, flags, s0, s1):
                     box[4], box[5] = az[z0], az[z1 - 1]
                     nt = _candidates(bidx, nb, box, pos, kind, pa, pb, r2max, log_space, tidx, ub)
                     if nt == 0 and not check_mask:
-                        _fill(fields, do_search, UNREACHED, x0, x1, y0, y1, z0, z1)
+                        _fill(fields, do_search, unreached, x0, x1, y0, y1, z0, z1)
                         continue
                     for m in range(nt):
                         j = tidx[m]
