@@ -38,6 +38,10 @@ import math
 
 import numba
 import numpy as np
+from llvmlite import ir
+from numba import types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 from ._sensors import KIND_GAUSSIAN, KIND_QUADRATIC
 from ._team import OUTSIDE, UNREACHED
@@ -47,6 +51,32 @@ _NEG_INF = -math.inf
 # factors (see _node): e^-700 is far above the smallest normal double (about e^-708),
 # so both factors stay normal above it.
 _SPLIT_MIN = -700.0
+
+
+@intrinsic
+def _prefetch(typingctx, array, index):
+    """Ask the CPU to bring ``array[index]``'s cache line in (LLVM's prefetch for read,
+    high locality): never faults, so an index past the end is harmless."""
+
+    def codegen(context, builder, signature, args):
+        data = context.make_array(signature.args[0])(context, builder, args[0]).data
+        byte_ptr = ir.IntType(8).as_pointer()
+        i32 = ir.IntType(32)
+        fn = cgutils.get_or_insert_function(
+            builder.module, ir.FunctionType(ir.VoidType(), [byte_ptr, i32, i32, i32]),
+            "llvm.prefetch.p0",
+        )  # fmt: skip
+        address = builder.bitcast(builder.gep(data, [args[1]]), byte_ptr)
+        builder.call(fn, [address, i32(0), i32(3), i32(1)])
+        return context.get_dummy_value()
+
+    return types.void(array, index), codegen
+
+
+# Rows ahead that _tile prefetches, and the cells per 64-byte cache line it steps by
+# (8 doubles; the int32 labels and the mask bytes are fetched at the same stride).
+_AHEAD = 4
+_LINE = 8
 
 
 @numba.njit(cache=True, inline="always")
@@ -316,6 +346,16 @@ def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, qx, qy, az, bz0, c_age
         po = lo if want_moments else zero
         oo = lo if do_search else zero
         mo = lo if has_mask else zero
+        if r + _AHEAD < n_seg:
+            # The rows of a tile lie a grid row apart, a few cache lines each: too short
+            # for the hardware prefetcher, so fetch the arrays of a row further on now.
+            ahead = np.uint64(seg_lo[r + _AHEAD])
+            for k in range(0, seg_n[r + _AHEAD], _LINE):
+                u = ahead + np.uint64(k)
+                _prefetch(phi, u if want_moments else zero)
+                _prefetch(value, u)
+                _prefetch(labels, u)
+                _prefetch(phi_out, u if do_search else zero)
         nr = count[r]
         for m in range(max(nr, 1)):
             j = c_agent[first + m]
