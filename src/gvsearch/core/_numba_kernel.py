@@ -158,6 +158,8 @@ def _row_candidates(
         dmax2 = fixed + zf2[m]
         if dmax2 <= r2max[j]:
             best_lb = max(best_lb, _score(kind[j], pa[j], pb[j], dmax2, log_space))
+    # The same survivor loop as _candidates', on purpose: moved into a shared helper it
+    # made numba count references to each array argument here, atomically, every row.
     n = 0
     for m in range(n_src):
         u = ub[m]
