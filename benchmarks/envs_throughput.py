@@ -83,7 +83,7 @@ def measure(env: SearchEnv, steps: int) -> dict[str, tuple[float, float]]:
         sim.positions,
         sim.team.sensors,
         sim.phi,
-        options=sim.options.replace(max_time=1e9),
+        options=sim.options.replace(max_time=1e7),
     )
     u = np.full_like(sim.positions, 0.01)
     rates["Simulation.step"] = rate(lambda: free.step(velocities=u), steps)

@@ -53,6 +53,16 @@ def test_every_public_name_resolves(name):
         assert getattr(sys.modules[value.__module__], name) is value
 
 
+def test_subpackages_are_attributes_without_importing_them_first():
+    # As with an eager package: gvsearch.core.config, gvsearch.runs.RunInterrupted.
+    code = (
+        "import gvsearch as gv\n"
+        "gv.core.config.NUM_THREADS = 1\n"
+        "assert gv.runs.RunInterrupted.__name__ == 'RunInterrupted'"
+    )
+    assert "gvsearch.runs" in modules_after(code)
+
+
 def test_unknown_name_is_an_attribute_error():
     with pytest.raises(AttributeError, match="no attribute 'not_a_name'"):
         gvsearch.not_a_name  # noqa: B018

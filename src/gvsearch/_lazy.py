@@ -8,6 +8,7 @@ instead of importing them, so importing the package costs only what is used.
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import sys
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
@@ -39,7 +40,11 @@ def lazy_attributes(
         try:
             module = module_of[name]
         except KeyError:
-            raise AttributeError(f"module {package!r} has no attribute {name!r}") from None
+            # A submodule (``gvsearch.core``, ``gvsearch.runs``), as an eager package
+            # would have it once anything had imported it.
+            if importlib.util.find_spec(f"{package}.{name}") is None:
+                raise AttributeError(f"module {package!r} has no attribute {name!r}") from None
+            return importlib.import_module(f"{package}.{name}")
         value = getattr(importlib.import_module(module, package), name)
         # Kept in the package's namespace, so later lookups do not come back here.
         namespace[name] = value

@@ -1,5 +1,7 @@
 """The generalized Voronoi partition: sensors, team encoding, the pass and its backends."""
 
+# The kernel's tunables, as ``gvsearch.core.config`` (a plain module: free to import).
+from . import config
 from ._partition import (
     Partition,
     PassResult,
@@ -22,6 +24,7 @@ __all__ = [
     "Sensor",
     "centroids",
     "check_positions",
+    "config",
     "equal_cutoff",
     "gradient",
     "objective",

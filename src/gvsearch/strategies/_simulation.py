@@ -21,7 +21,7 @@ from numpy.typing import ArrayLike, NDArray
 from ..core._detection import Detection, independent_search
 from ..core._partition import PassResult, check_positions, evaluate, sight
 from ..core._sensors import Sensor, check_sensors
-from ..core._team import Team, Workspace, check_can_search
+from ..core._team import OUTSIDE, Team, Workspace, check_can_search
 from ..results._result import SearchResult
 from ..space._domain import Domain, as_domain
 from ..space._grid import Grid, available_memory
@@ -335,10 +335,13 @@ class Simulation:
     ) -> NDArray[np.float64]:
         # Each cell's removed uncertainty is credited to the agent owning it (under the
         # independent rule too: there, co-searching sensors add to the owner's share).
-        labels = res.partition.labels
-        own = labels >= 0
-        gone = (before - self.phi)[own]  # self.phi: the density this pass left
-        per_agent = np.bincount(labels[own], weights=gone, minlength=self.pos.shape[0])
+        # One bin per label from OUTSIDE up, the agents' from bin -OUTSIDE on: no mask
+        # and no gathers, which cost as much as the pass itself on a small grid. Each
+        # agent's cells are still summed in grid order.
+        bins = res.partition.labels.ravel() - OUTSIDE
+        gone = (before - self.phi).ravel()  # self.phi: the density this pass left
+        n = self.pos.shape[0]
+        per_agent = np.bincount(bins, weights=gone, minlength=n - OUTSIDE)[-OUTSIDE:]
         return np.asarray(per_agent * self.grid.cell_volume, dtype=np.float64)
 
     def _mean(self) -> float:
