@@ -121,7 +121,8 @@ def test_mixed_teams_rank_near_ties_alike():
 )
 def test_a_dominated_row_candidate_loses_every_cell(a, b, r, c, lo, length, same_b):
     """_dominated may drop agent j only if its score is below agent k's everywhere on the
-    row, as the kernel computes both; and where j is far below, it does drop it."""
+    row, as the kernel computes both; and where j is far below (beyond the margin and its
+    absolute floor), it does drop it."""
     from gvsearch.core._numba_kernel import _dominated
 
     bj, bk = (b[0], b[0]) if same_b else b
@@ -136,7 +137,7 @@ def test_a_dominated_row_candidate_loses_every_cell(a, b, r, c, lo, length, same
         assert np.all(sj < sk)
     far = max(abs(lo - c[0]), abs(hi - c[0]), abs(lo - c[1]), abs(hi - c[1]))
     size = abs(a[0]) + abs(a[1]) + (bj + bk) * (max(r) + far * far)
-    if np.max(sj - sk) < -1e-6 * size and bj <= bk:
+    if np.max(sj - sk) < -(1e-6 * size + 1e-290) and bj <= bk:
         assert dominated
 
 

@@ -97,11 +97,18 @@ def numba_pass(
     """
     if ws is None:
         ws = Workspace(grid)
-    # Keyed by the tunables too: they may change between passes (see config).
-    key = ("numba", config.TILE_2D, config.TILE_3D, config.BLOCK_2D, config.BLOCK_3D)
-    g = ws.prepared.get(key)
-    if g is None:
-        g = ws.prepared[key] = _geometry(grid, ws)
+    elif ws.labels.shape != grid.shape:
+        raise ValueError(
+            f"a workspace for a grid of shape {ws.labels.shape} cannot serve a grid of "
+            f"shape {grid.shape}"
+        )
+    # One geometry per workspace, for this very grid object (another grid of the same
+    # shape may have other axes) and the tunables, which may change between passes.
+    tunables = (config.TILE_2D, config.TILE_3D, config.BLOCK_2D, config.BLOCK_3D)
+    entry = ws.prepared.get("numba")
+    if entry is None or entry[0] is not grid or entry[1] != tunables:
+        entry = ws.prepared["numba"] = (grid, tunables, _geometry(grid, ws))
+    g = entry[2]
     n, d = pos.shape
     pos3 = np.zeros((n, 3))
     pos3[:, 3 - d :] = pos

@@ -173,6 +173,10 @@ def _row_candidates(
 # another: far above the rounding of a few operations (about 1e-15), far below any
 # difference that decides a label.
 _DOMINANCE_MARGIN = 1e-12
+# ... and an absolute floor under it: where the scores are subnormal (quadratic sensors
+# on a grid of 1e-160 cells) rounding is absolute, up to 2^-1075 an operation, and the
+# relative margin underflows to zero.
+_DOMINANCE_FLOOR = 1e-300
 
 
 @numba.njit(cache=True, inline="always")
@@ -200,7 +204,7 @@ def _dominated(aj, bj, rj, cj, ak, bk, rk, ck, lo, hi):
         d_m = (aj - bj * (rj + (m - cj) ** 2)) - (ak - bk * (rk + (m - ck) ** 2))
         upper = d_m + max(slope * (lo - m), slope * (hi - m))
         size += abs(slope) * (hi - lo)
-    return upper < -_DOMINANCE_MARGIN * size
+    return upper < -(_DOMINANCE_MARGIN * size + _DOMINANCE_FLOOR)
 
 
 @numba.njit(cache=True)

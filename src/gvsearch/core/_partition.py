@@ -327,9 +327,9 @@ def evaluate(
         grid, pos, team, rho, domain.mask, search, workspace, *seen
     )
     dv = grid.cell_volume
-    # An agent without mass (s0 >= 0) has no first moment either: dividing its zeros by
-    # 1 keeps C = p. (Two cheap operations: on a small grid this line shows in a pass.)
-    cent = pos + s1 / (s0 + (s0 == 0))[:, None]
+    # C = p where the mass is not positive (a density with negative values can make
+    # s0 <= 0 while s1 is not 0): dividing by inf keeps it.
+    cent = pos + s1 / np.where(s0 > 0, s0, np.inf)[:, None]
     part = Partition(grid=grid, positions=pos, labels=labels, value=value)
     return PassResult(
         partition=part,

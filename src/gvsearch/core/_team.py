@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Hashable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -75,9 +75,9 @@ class Workspace:
         self._phi: list[NDArray[np.float64]] = []
         self._shape = grid.shape
         #: What a backend prepares once per grid (views of these buffers, the kernel's
-        #: geometry), keyed by the backend: on a small grid, preparing it again on
-        #: every pass costs a measurable share of the pass.
-        self.prepared: dict[Hashable, Any] = {}
+        #: geometry), keyed by the backend's name: on a small grid, preparing it again
+        #: on every pass costs a measurable share of the pass.
+        self.prepared: dict[str, Any] = {}
 
     def phi_out(self, phi_in: NDArray[np.float64]) -> NDArray[np.float64]:
         if not self._phi:
