@@ -15,12 +15,14 @@ bounds use the same floating-point expressions as the per-cell values, and round
 monotone, so pruning never changes a label.
 
 The unit of work is a row of a tile along the grid's contiguous axis. Each tile's
-candidates are narrowed per row (fewer near cell boundaries); a row with one candidate
-is labelled, valued, searched and summed in one loop, a row with several ranks them in
-SIMD loops and then sums each candidate's cells. The exact part (candidates, distances
-along the row's fixed axes) runs in :func:`_sweep_chunk`; the row loops, the only code
-compiled with reassociation so that their sums vectorize, in :func:`_tile`, whose
-docstring says why distances and labels stay exact.
+candidates are narrowed per row, by the same bounds and then by dominance: along a row
+each agent's score is a quadratic in the row coordinate, and an agent that another
+beats on the whole row, by a margin above rounding, is dropped (:func:`_dominated`).
+A row with one candidate is labelled, valued, searched and summed in one loop, a row
+with several ranks them in SIMD loops and then sums each candidate's cells. The exact
+part (candidates, distances along the row's fixed axes) runs in :func:`_sweep_chunk`;
+the row loops, the only code compiled with reassociation so that their sums vectorize,
+in :func:`_tile`, whose docstring says why distances and labels stay exact.
 
 The grid is always 3-D to the kernel, with the last axis contiguous in memory: a 2-D
 grid is padded *in front* (shape ``(1, nx, ny)``, every coordinate on the new axis 0),
@@ -74,7 +76,7 @@ def _prefetch(typingctx, array, index):
 
 
 # Rows ahead that _tile prefetches, and the cells per 64-byte cache line it steps by
-# (8 doubles; the int32 labels and the mask bytes are fetched at the same stride).
+# (8 doubles; the int32 labels at the same stride, so each of their lines twice).
 _AHEAD = 4
 _LINE = 8
 
