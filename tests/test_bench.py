@@ -2,7 +2,15 @@
 
 from typer.testing import CliRunner
 
-from gvsearch.bench import TABLE_HEADER, BenchRow, Target, format_row, machine, run_benchmarks
+from gvsearch.bench import (
+    TABLE_HEADER,
+    BenchRow,
+    Target,
+    format_row,
+    load_warning,
+    machine,
+    run_benchmarks,
+)
 from gvsearch.cli import app
 
 
@@ -40,3 +48,12 @@ def test_a_missing_startup_file_fails_before_benchmarking(tmp_path):
     r = CliRunner().invoke(app, ["bench", "--quick", "--startup", str(tmp_path / "missing.toml")])
     assert r.exit_code == 2 and "scenario file not found" in r.output
     assert "| 2-D pass" not in r.output  # no benchmark ran
+
+
+def test_a_busy_core_is_warned_about(monkeypatch):
+    monkeypatch.setattr("os.cpu_count", lambda: 2)
+    monkeypatch.setattr("os.getloadavg", lambda: (0.6, 0.9, 1.0))
+    assert load_warning() is None
+    monkeypatch.setattr("os.getloadavg", lambda: (1.4, 1.2, 1.0))
+    warning = load_warning()
+    assert warning is not None and "load average 1.4 on 2 cores" in warning
