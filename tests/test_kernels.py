@@ -21,6 +21,7 @@ def assert_same_pass(a, b):
     np.testing.assert_allclose(a.mass, b.mass, rtol=1e-9, atol=1e-300)
     np.testing.assert_allclose(a.centroids, b.centroids, rtol=1e-9)
     assert a.objective == pytest.approx(b.objective, rel=1e-9)
+    np.testing.assert_allclose(a.objective_by_agent, b.objective_by_agent, rtol=1e-9, atol=1e-300)
     np.testing.assert_allclose(a.phi, b.phi, rtol=1e-12)
 
 

@@ -1,6 +1,7 @@
 """Invariants of the partition, centroids and search, over hypothesis-generated cases."""
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.spatial import Delaunay, QhullError
@@ -87,6 +88,24 @@ def test_masses_and_centroids_are_where_they_belong(case):
         except (QhullError, ValueError):
             continue  # a flat cell: the bounding box above is its hull
         assert hull.find_simplex(res.centroids[i], tol=1e-9) >= 0
+
+
+@SETTINGS
+@given(cases(quadratic=False))
+def test_each_agent_removes_the_uncertainty_of_its_own_cells(case):
+    """objective_by_agent is phi f_best summed over each agent's cells: what a search
+    removes there (the owner rule), adding up to the objective."""
+    grid, pos, team, phi = case
+    res = gv.voronoi_pass(grid, pos, team, phi)
+    # phi f_best itself, not phi minus the searched density, which loses the digits of
+    # a removal far smaller than phi.
+    gone = phi * res.partition.value * grid.cell_volume
+    labels = res.partition.labels
+    expected = np.array([gone[labels == i].sum() for i in range(len(team))])
+    np.testing.assert_allclose(res.objective_by_agent, expected, rtol=1e-9, atol=1e-300)
+    searched = gv.search(grid, pos, team, phi)
+    np.testing.assert_allclose(gone, (phi - searched) * grid.cell_volume, rtol=1e-6, atol=1e-14)
+    assert res.objective_by_agent.sum() == pytest.approx(res.objective, rel=1e-12, abs=1e-300)
 
 
 @SETTINGS

@@ -40,6 +40,7 @@ class PassOutput(NamedTuple):
     s0: NDArray[np.float64]
     s1: NDArray[np.float64]
     h_sum: float
+    h_agent: NDArray[np.float64]  # h_sum over each agent's cells
 
 
 class BackendWarning(UserWarning):

@@ -126,13 +126,15 @@ def numba_pass(
     fields = (phi3, g.labels, g.value, phi_out, mask3)
     flags = (team.log_space, has_phi, searching, mask is not None)
     if g.serial:
-        s0, s1, h_sum = _kernel().fused_pass_serial(g.geom, (pos3, *team.compiled), fields, flags)
+        s0, s1, h_sum, h_agent = _kernel().fused_pass_serial(
+            g.geom, (pos3, *team.compiled), fields, flags
+        )
     else:
         import numba
 
         if config.NUM_THREADS is not None:
             numba.set_num_threads(config.NUM_THREADS)
-        s0, s1, h_sum = _kernel().fused_pass(
+        s0, s1, h_sum, h_agent = _kernel().fused_pass(
             g.geom,
             (pos3, *team.compiled),
             fields,
@@ -140,7 +142,7 @@ def numba_pass(
             config.CHUNKS_PER_THREAD * numba.get_num_threads(),
         )
     out_phi = phi_out.reshape(grid.shape) if searching else phi
-    return ws.labels, ws.value, out_phi, s0, s1[:, 3 - d :], float(h_sum)
+    return ws.labels, ws.value, out_phi, s0, s1[:, 3 - d :], float(h_sum), h_agent
 
 
 @lru_cache(maxsize=1)

@@ -312,9 +312,11 @@ def _label(agent, own, inside):
 @numba.njit(cache=True, fastmath={"reassoc"})
 def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, qx, qy, az, bz0, c_agent, c_mode,
           c_base, c_eb, pos, kind, pa, pb, r2max, erow, phi, labels, value, phi_out, mask,
-          want_moments, do_search, has_mask, best, slot, fval, w, fe, s0, s1):  # fmt: skip
+          want_moments, do_search, has_mask, best, slot, fval, w, fe, s0, s1,
+          by_agent):  # fmt: skip
     """Label the rows of one block from their candidates; adds each candidate's
-    centroid sums into ``s0`` and ``s1`` and returns the removed uncertainty.
+    centroid sums into ``s0`` and ``s1`` and its sum of ``phi * f`` into ``by_agent``,
+    and returns the block's sum of ``phi * f_best``.
 
     Row ``r < n_seg`` starts at ``seg_lo[r]`` in the flat grid arrays and holds
     ``seg_n[r]`` cells along the contiguous axis from ``seg_z0[r]``; its fixed
@@ -380,6 +382,7 @@ def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, qx, qy, az, bz0, c_age
                 # One candidate: label, value, search update and sums in one loop.
                 a0 = 0.0
                 a1 = 0.0
+                row_removed = 0.0
                 for i in range(n):
                     k = np.uint64(i)
                     d = az[uz0 + k] - cz
@@ -392,7 +395,7 @@ def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, qx, qy, az, bz0, c_age
                     value[lo + k] = f
                     rho = phi[po + k]
                     rem = rho * f
-                    removed += rem
+                    row_removed += rem
                     after = rho - rem
                     phi_out[oo + k] = after
                     rho = after if do_search else rho
@@ -402,6 +405,9 @@ def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, qx, qy, az, bz0, c_age
                     v = v if own else 0.0
                     a0 += v
                     a1 += v * d
+                removed += row_removed
+                if nr == 1:
+                    by_agent[j] += row_removed
                 if want_moments and nr == 1:
                     g = pb[j] if kind[j] == KIND_GAUSSIAN else 1.0
                     s0[j] += g * a0
@@ -444,6 +450,7 @@ def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, qx, qy, az, bz0, c_age
             rho = phi[po + k]
             rem = rho * f
             removed += rem
+            fe[k] = rem  # free once the row is ranked: each cell's share, summed below
             after = rho - rem
             phi_out[oo + k] = after
             w[k] = after if do_search else rho
@@ -455,12 +462,17 @@ def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, qx, qy, az, bz0, c_age
             cz = pos[j, 2]
             a0 = 0.0
             a1 = 0.0
+            a2 = 0.0
             for i in range(n):
                 k = np.uint64(i)
+                own = slot[p, k] == m
                 v = w[k] * fval[p, k] if gauss else w[k]
-                v = v if slot[p, k] == m else 0.0
+                v = v if own else 0.0
                 a0 += v
                 a1 += v * (az[uz0 + k] - cz)
+                rem = fe[k]
+                a2 += rem if own else 0.0
+            by_agent[j] += a2
             g = pb[j] if gauss else 1.0
             s0[j] += g * a0
             s1[j, 0] += g * a0 * (qx[r] - pos[j, 0])
@@ -478,9 +490,10 @@ def _grown(a, size, used):
 
 
 @numba.njit(cache=True)
-def _sweep_chunk(c, n_chunks, geom, team, fields, flags, s0, s1):
+def _sweep_chunk(c, n_chunks, geom, team, fields, flags, s0, s1, by_agent):
     """Sweep the blocks ``c, c + n_chunks, ...`` of the grid; returns their sum of
-    ``phi * f_best`` and adds each agent's centroid sums into ``s0`` and ``s1``.
+    ``phi * f_best``, adds each agent's centroid sums into ``s0`` and ``s1`` and its
+    share of that sum into ``by_agent``.
 
     ``geom`` is (ax, ay, az, tile, block), ``team`` (pos, kind, pa, pb, r2max),
     ``fields`` (phi, labels, value, phi_out, mask) and ``flags`` (log_space,
@@ -682,7 +695,7 @@ def _sweep_chunk(c, n_chunks, geom, team, fields, flags, s0, s1):
         h_acc += _tile(
             n_seg, seg_lo, seg_z0, seg_n, seg_first, count, qx, qy, az, bz0, c_agent, c_mode,
             c_base, c_eb, pos, kind, pa, pb, r2max, erow, phi1, labels1, value1, out1, mask1,
-            want_moments, do_search, has_mask, best, slot, fval, w, fe, s0, s1,
+            want_moments, do_search, has_mask, best, slot, fval, w, fe, s0, s1, by_agent,
         )  # fmt: skip
     return h_acc
 
@@ -725,6 +738,8 @@ def fused_pass(geom, team, fields, flags, n_chunks):
         Sum over each cell of ``phi_tilde * (q - p_i)``.
     h_sum : float
         Sum over assigned cells of ``phi * f_best`` (density before any search).
+    h_agent : float64 array of shape (n_agents,)
+        The same sum over each agent's cells.
     """
     ax, ay, az, tile, block = geom
     n_agents = team[0].shape[0]
@@ -736,9 +751,12 @@ def fused_pass(geom, team, fields, flags, n_chunks):
     part_s0 = np.zeros((n_chunks, n_agents))
     part_s1 = np.zeros((n_chunks, n_agents, 3))
     part_h = np.zeros(n_chunks)
+    part_ha = np.zeros((n_chunks, n_agents))
     for c in numba.prange(n_chunks):
-        part_h[c] = _sweep_chunk(c, n_chunks, geom, team, fields, flags, part_s0[c], part_s1[c])
-    return part_s0.sum(axis=0), part_s1.sum(axis=0), part_h.sum()
+        part_h[c] = _sweep_chunk(
+            c, n_chunks, geom, team, fields, flags, part_s0[c], part_s1[c], part_ha[c]
+        )
+    return part_s0.sum(axis=0), part_s1.sum(axis=0), part_h.sum(), part_ha.sum(axis=0)
 
 
 @numba.njit(cache=True)
@@ -748,5 +766,6 @@ def fused_pass_serial(geom, team, fields, flags):
     n_agents = team[0].shape[0]
     s0 = np.zeros(n_agents)
     s1 = np.zeros((n_agents, 3))
-    h_sum = _sweep_chunk(0, 1, geom, team, fields, flags, s0, s1)
-    return s0, s1, h_sum
+    h_agent = np.zeros(n_agents)
+    h_sum = _sweep_chunk(0, 1, geom, team, fields, flags, s0, s1, h_agent)
+    return s0, s1, h_sum, h_agent

@@ -157,6 +157,9 @@ class PassResult:
     objective : float
         ``H = sum phi f_best dV`` with the density *before* any search in this pass,
         i.e. the uncertainty that a search at these positions removes.
+    objective_by_agent : ndarray of shape (n_agents,)
+        The same sum over each agent's cells (they add up to ``objective`` but for
+        rounding): what each agent's search removes, the owner of a cell searching it.
     phi : ndarray of shape ``grid.shape``, or None
         The density the centroids were computed with: after the search update when the
         pass searched, otherwise the input density.
@@ -166,6 +169,7 @@ class PassResult:
     mass: NDArray[np.float64]
     centroids: NDArray[np.float64]
     objective: float
+    objective_by_agent: NDArray[np.float64]
     phi: NDArray[np.float64] | None
     _first_moment: NDArray[np.float64] = field(repr=False)
 
@@ -323,7 +327,7 @@ def evaluate(
     grid = domain.grid
     impl = resolve_backend(backend, team, occluded=visible is not None)
     seen = () if visible is None else (visible,)
-    labels, value, phi_used, s0, s1, h_sum = impl(
+    labels, value, phi_used, s0, s1, h_sum, h_agent = impl(
         grid, pos, team, rho, domain.mask, search, workspace, *seen
     )
     dv = grid.cell_volume
@@ -336,6 +340,7 @@ def evaluate(
         mass=s0 * dv,
         centroids=cent,
         objective=h_sum * dv,
+        objective_by_agent=h_agent * dv,
         phi=phi_used,
         _first_moment=s1 * dv,
     )

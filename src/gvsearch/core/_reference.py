@@ -46,6 +46,7 @@ def numpy_pass(
     s0 = np.zeros(n)
     s1 = np.zeros((n, d))
     h_sum = 0.0
+    h_agent = np.zeros(n)
     for start in range(0, grid.n_cells, config.REFERENCE_CHUNK):
         idx = np.arange(start, min(start + config.REFERENCE_CHUNK, grid.n_cells))
         if inside is not None:
@@ -75,6 +76,7 @@ def numpy_pass(
             rho = phi_flat[idx[sel]]
             removed = rho * f
             h_sum += float(np.sum(removed))
+            h_agent[i] += float(np.sum(removed))
             if do_search:
                 rho = rho - removed
                 phi_out[idx[sel]] = rho
@@ -82,7 +84,7 @@ def numpy_pass(
             s0[i] += np.sum(w)
             s1[i] += w @ (q[sel] - pos[i])
     phi_used = phi_out.reshape(grid.shape) if do_search and phi is not None else phi
-    return labels.reshape(grid.shape), value.reshape(grid.shape), phi_used, s0, s1, h_sum
+    return labels.reshape(grid.shape), value.reshape(grid.shape), phi_used, s0, s1, h_sum, h_agent
 
 
 def _rank(sensor: Sensor, r2: NDArray[np.float64]) -> NDArray[np.float64]:

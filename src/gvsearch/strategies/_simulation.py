@@ -295,10 +295,21 @@ class Simulation:
             self.phi = independent_search(
                 self.grid, self.pos, self.team, before, self.visibility()
             )
-            res = replace(self._pass(search=False), objective=res.objective)
+            first = res
+            res = replace(
+                self._pass(search=False),
+                objective=first.objective,
+                objective_by_agent=first.objective_by_agent,
+            )
         assert res.phi is not None  # the simulation always passes its density
         self.phi = res.phi
-        self._removed = self._removed_by_agent(before, res) if search else self._no_removal
+        if not search:
+            self._removed = self._no_removal
+        elif independent:
+            self._removed = self._removed_by_agent(before, res)
+        else:
+            # The owner rule: a cell's removed uncertainty, phi f_best, is its owner's.
+            self._removed = res.objective_by_agent
         return res
 
     def _pass(self, *, search: bool) -> PassResult:
@@ -333,8 +344,8 @@ class Simulation:
     def _removed_by_agent(
         self, before: NDArray[np.float64], res: PassResult
     ) -> NDArray[np.float64]:
-        # Each cell's removed uncertainty is credited to the agent owning it (under the
-        # independent rule too: there, co-searching sensors add to the owner's share).
+        # Under the independent rule each cell's removed uncertainty is credited to the
+        # agent owning it too: co-searching sensors add to the owner's share.
         # One bin per label from OUTSIDE up, the agents' from bin -OUTSIDE on: no mask
         # and no gathers, which cost as much as the pass itself on a small grid. Each
         # agent's cells are still summed in grid order.
