@@ -406,9 +406,8 @@ def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, qx, qy, az, bz0, c_age
                     a0 += v
                     a1 += v * d
                 removed += row_removed
-                if nr == 1:
-                    by_agent[j] += row_removed
                 if want_moments and nr == 1:
+                    by_agent[j] += row_removed
                     g = pb[j] if kind[j] == KIND_GAUSSIAN else 1.0
                     s0[j] += g * a0
                     s1[j, 0] += g * a0 * (qx[r] - pos[j, 0])
