@@ -50,7 +50,6 @@ def _sizes(sizes: tuple[int, int, int]) -> NDArray[np.int64]:
 class _Geometry(NamedTuple):
     """What the kernel needs of a grid and a workspace, prepared once per workspace."""
 
-    d: int
     shape3: tuple[int, ...]
     geom: tuple[NDArray, ...]  # (ax, ay, az, tile, block), as fused_pass documents it
     labels: NDArray[np.int32]  # the workspace's buffers, in the padded 3-D shape
@@ -70,7 +69,6 @@ def _geometry(grid: Grid, ws: Workspace) -> _Geometry:
     block = _sizes(pad + (config.BLOCK_2D if d == 2 else config.BLOCK_3D))
     no_phi, no_mask = _stand_ins(int(tile[2]))
     return _Geometry(
-        d=d,
         shape3=shape3,
         geom=(*(_FLAT,) * (3 - d), *grid.axes, tile, block),
         labels=ws.labels.reshape(shape3),

@@ -520,7 +520,7 @@ def _sweep_chunk(c, n_chunks, geom, team, fields, flags, s0, s1, by_agent):
     zn2 = np.empty(n_agents)
     zf2 = np.empty(n_agents)
     scores = np.empty((n_agents, 5))
-    # Rows are narrowed by their scores (_narrow_row) where the ranking compares log f
+    # Rows are narrowed by dominance (_dominated) where the ranking compares log f
     # or -r^2, not where it compares f itself: exp may round distinct scores to one.
     narrowable = log_space or np.all(kind == KIND_QUADRATIC)
     box = np.empty(6)
@@ -600,6 +600,7 @@ def _sweep_chunk(c, n_chunks, geom, team, fields, flags, s0, s1, by_agent):
                     if nt == 0 and not check_mask:
                         _fill(fields, do_search, unreached, x0, x1, y0, y1, z0, z1)
                         continue
+                    zt = (z0 - bz0) // tile[2]  # the tile's column in its block's erow
                     for m in range(nt):
                         j = tidx[m]
                         px, py, pz = pos[j, 0], pos[j, 1], pos[j, 2]
@@ -610,7 +611,6 @@ def _sweep_chunk(c, n_chunks, geom, team, fields, flags, s0, s1, by_agent):
                         zn2[m] = dz * dz
                         dz = max(abs(pz - box[4]), abs(box[5] - pz))
                         zf2[m] = dz * dz
-                        zt = (z0 - bz0) // tile[2]
                         if mode[j] == _SPLIT and erow_block[j, zt] != b:
                             # The in-row factor of the node function: every row of the
                             # tile has the same in-row offsets, and so has every tile of

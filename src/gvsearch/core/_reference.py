@@ -75,8 +75,9 @@ def numpy_pass(
                 continue
             rho = phi_flat[idx[sel]]
             removed = rho * f
-            h_sum += float(np.sum(removed))
-            h_agent[i] += float(np.sum(removed))
+            share = float(np.sum(removed))
+            h_sum += share
+            h_agent[i] += share
             if do_search:
                 rho = rho - removed
                 phi_out[idx[sel]] = rho

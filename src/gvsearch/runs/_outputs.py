@@ -48,27 +48,26 @@ def write_figures(
 
     from ..figures import _plot as plot
 
+    folder = Path(folder)
+    written = []
+
+    def subplots(ncols: int, figsize: tuple[float, float], **margins: float):
+        fig = Figure(figsize=figsize)
+        fig.subplots_adjust(**margins)
+        return fig, fig.subplots(1, ncols)
+
+    def save(fig, name: str) -> None:
+        # zlib level 3, not PIL's 6: encoding two-fifths faster, the files 14% larger.
+        png = {"compress_level": 3}
+        atomic_write(
+            folder / name, lambda tmp: fig.savefig(tmp, dpi=110, format="png", pil_kwargs=png)
+        )
+        written.append(folder / name)
+
     # A title at a given height is not moved above the tick labels, so matplotlib skips
     # measuring every axis (a quarter of the drawing time); none of these axes has tick
     # labels above it, so every title stands where it would anyway.
-    folder = Path(folder)
-    written = []
     with matplotlib.rc_context({"axes.titley": 1.0}):
-
-        def subplots(ncols: int, figsize: tuple[float, float], **margins: float):
-            fig = Figure(figsize=figsize)
-            fig.subplots_adjust(**margins)
-            return fig, fig.subplots(1, ncols)
-
-        def save(fig, name: str) -> None:
-            # zlib level 3, not PIL's 6: encoding two-fifths faster, the files 14% larger.
-            png = {"compress_level": 3}
-            atomic_write(
-                folder / name,
-                lambda tmp: fig.savefig(tmp, dpi=110, format="png", pil_kwargs=png),
-            )
-            written.append(folder / name)
-
         square = {"left": 0.12, "right": 0.97, "bottom": 0.1, "top": 0.93}
         # The legend sits right of the axes: room for "i: k=..., α=..., R=..." entries.
         fig, ax = subplots(1, (8.2, 5), left=0.08, right=0.64, bottom=0.1, top=0.93)

@@ -295,11 +295,10 @@ class Simulation:
             self.phi = independent_search(
                 self.grid, self.pos, self.team, before, self.visibility()
             )
-            first = res
             res = replace(
                 self._pass(search=False),
-                objective=first.objective,
-                objective_by_agent=first.objective_by_agent,
+                objective=res.objective,
+                objective_by_agent=res.objective_by_agent,
             )
         assert res.phi is not None  # the simulation always passes its density
         self.phi = res.phi
