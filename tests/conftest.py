@@ -2,6 +2,14 @@ import numpy as np
 import pytest
 
 import gvsearch as gv
+from gvsearch.core import _backends
+
+
+@pytest.fixture(autouse=True)
+def _fresh_backend_warnings():
+    # A fallback to the numpy reference warns once per process: without this, whether a
+    # test sees its BackendWarning would depend on which tests ran before it.
+    _backends._warned.clear()
 
 
 def random_team(rng, n, *, radius=False, quadratic=False):

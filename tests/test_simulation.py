@@ -98,9 +98,6 @@ def test_the_old_argument_order_is_named():
 def test_falling_back_to_numpy_warns_once():
     grid = gv.Grid.square(10.0, 20)
     s = gv.CustomSensor(lambda r2: 0.9 / (1 + r2), lambda r2: -0.9 / (1 + r2) ** 2)
-    from gvsearch.core import _backends
-
-    _backends._warned.clear()
     with pytest.warns(BackendWarning, match="numba kernel does not know"):
         gv.partition(grid, [[1.0, 1.0]], [s])
     with warnings.catch_warnings():
