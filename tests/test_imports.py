@@ -41,7 +41,8 @@ def test_star_import_brings_every_public_name():
         "from gvsearch import *\nimport gvsearch\n"
         "names = dir()\nassert all(n in names for n in gvsearch.__all__)"
     )
-    assert "numba" in loaded_after(code)  # the names are real objects, not placeholders
+    # The names are real objects, not placeholders: their submodules were imported.
+    assert {"gvsearch.core._partition", "gvsearch.results._result"} <= modules_after(code)
 
 
 @pytest.mark.parametrize("name", gvsearch.__all__)
@@ -76,20 +77,28 @@ def test_command_line_help_loads_no_heavy_dependency():
     assert not loaded_after(code) & set(HEAVY)
 
 
-@pytest.mark.parametrize("figures", [True, False], ids=["figures", "no-figures"])
-def test_a_run_loads_nothing_it_does_not_use(tmp_path, figures):
-    flag = "--figures" if figures else "--no-figures"
+@pytest.mark.parametrize(
+    ("flag", "helper", "matplotlib"),
+    [("--figures", "1", False), ("--figures", "0", True), ("--no-figures", "1", False)],
+    ids=["figures-in-helper", "figures-here", "no-figures"],
+)
+def test_a_run_loads_nothing_it_does_not_use(tmp_path, flag, helper, matplotlib):
     code = (
+        "import os\n"
+        f"os.environ['GVSEARCH_FIGURE_PROCESS'] = {helper!r}\n"
         "from gvsearch.cli import app\n"
         f"args = ['run', {str(EXAMPLE)!r}, '--out', {str(tmp_path / 'out')!r}, '-q', {flag!r}]\n"
         "try:\n    app(args, prog_name='gvsearch')\nexcept SystemExit as e:\n"
         "    assert not e.code, e.code"
     )
     loaded = modules_after(code)
-    assert "gvsearch.runs._runner" in loaded and (tmp_path / "out" / "result.nc").is_file()
-    assert ("matplotlib.figure" in loaded) == figures
+    out = tmp_path / "out"
+    assert "gvsearch.runs._runner" in loaded and (out / "result.nc").is_file()
+    assert (out / "phi.png").is_file() == (flag == "--figures")
+    # The figure helper draws them: this process imports no matplotlib at all.
+    assert ("matplotlib.figure" in loaded) == matplotlib
     unused = ("gvsearch.decentralized", "gvsearch.studies._sweep", "scipy.sparse", "pandas")
     unused += ("xarray", "dask", "matplotlib.pyplot", "scipy.spatial")
-    if not figures:
+    if not matplotlib:
         unused += ("matplotlib",)
     assert not {m for m in loaded if m.startswith(unused)}

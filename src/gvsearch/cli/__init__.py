@@ -1,5 +1,25 @@
 """The ``gvsearch`` command line: thin commands over the library."""
 
-from ._app import app, main
+import sys
+from typing import TYPE_CHECKING
+
+from .._lazy import lazy_attributes
+
+if TYPE_CHECKING:
+    from ._app import app
 
 __all__ = ["app", "main"]
+
+__getattr__, __dir__ = lazy_attributes(__name__, {"._app": ["app"]}, __all__)
+
+
+def main() -> None:
+    """Entry point of the ``gvsearch`` script."""
+    # Before the command line's own imports: `gvsearch run` draws its figures in a
+    # helper process, and the sooner it starts the sooner it is ready.
+    from ..runs._figure_process import start_early
+
+    start_early(sys.argv[1:])
+    from ._app import main as run_app
+
+    run_app()

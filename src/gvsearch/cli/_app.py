@@ -145,18 +145,34 @@ def run(
     OUT.checkpoint/, as --checkpoint-every N does every N steps; `gvsearch run
     --resume OUT` continues from it and gives the same results as an uninterrupted run.
     """
-    from ..runs._runner import RunInterrupted
-    from ..runs._runner import run as run_scenario
-    from ..scenarios._scenario import ScenarioError
-
-    if figures:  # --no-figures needs no matplotlib at all
-        _agg()
     if resume is not None:
         out = resume
     elif scenario is None or out is None:
         _fail("give SCENARIO and --out DIR, or --resume DIR", code=2)
     if scenario is not None and scenario.is_dir():
         _fail(f"{scenario} is a directory; give a scenario TOML file", code=2)
+    from ..runs._figure_process import drawing_in_background
+
+    # Started first: the helper imports matplotlib while this process imports numba.
+    with drawing_in_background(figures):
+        _run(scenario, out, quiet, overwrite, figures, checkpoint_every, resume, report_html)
+
+
+def _run(
+    scenario: Path | None,
+    out: Path,
+    quiet: bool,
+    overwrite: bool,
+    figures: bool,
+    checkpoint_every: int | None,
+    resume: Path | None,
+    report_html: bool,
+) -> None:
+    """``gvsearch run`` once its arguments are checked."""
+    from ..runs._runner import RunInterrupted
+    from ..runs._runner import run as run_scenario
+    from ..scenarios._scenario import ScenarioError
+
     bar: ProgressBar | None = None
     # The first pass compiles the kernel on a machine's first run (cached after).
     status = (
@@ -740,28 +756,6 @@ def _options(
     Voronoi partitions, HSDS and HCDS)."""
 
 
-def main() -> None:
-    """Entry point of the ``gvsearch`` script."""
-    # A command's imports (numba's type system, pydantic's models, matplotlib's artists)
-    # build hundreds of thousands of objects that live until the process ends, and each
-    # full collection searches them all for cycles: a tenth of a short run's time. Full
-    # collections a tenth as often; the young generations are collected as usual.
-    young, middle, full = gc.get_threshold()
-    gc.set_threshold(young, middle, 10 * full)
-    try:
-        app(prog_name="gvsearch")
-    finally:
-        # Everything is written and closed by now. Shutting down, the interpreter would
-        # first search the whole heap (numba's and matplotlib's hundreds of thousands of
-        # objects) for garbage cycles: a fifth of a short run's time, for nothing, since
-        # the process is ending. Frozen objects are left out of that search.
-        gc.freeze()
-
-
-if __name__ == "__main__":
-    main()
-
-
 @app.command()
 def ros2(
     scenario: Annotated[Path, typer.Argument(help="Scenario TOML file.")],
@@ -815,3 +809,25 @@ def ros2(
         _fail(str(exc))
     for i, tr in sorted(tracks.items()):
         err.print(f"robot {i}: {len(tr.times)} instants, last t = {tr.times[-1]}", highlight=False)
+
+
+def main() -> None:
+    """The command line (``gvsearch.cli.main``, the script's entry point, calls it)."""
+    # A command's imports (numba's type system, pydantic's models, matplotlib's artists)
+    # build hundreds of thousands of objects that live until the process ends, and each
+    # full collection searches them all for cycles: a tenth of a short run's time. Full
+    # collections a tenth as often; the young generations are collected as usual.
+    young, middle, full = gc.get_threshold()
+    gc.set_threshold(young, middle, 10 * full)
+    try:
+        app(prog_name="gvsearch")
+    finally:
+        # Everything is written and closed by now. Shutting down, the interpreter would
+        # first search the whole heap (numba's and matplotlib's hundreds of thousands of
+        # objects) for garbage cycles: a fifth of a short run's time, for nothing, since
+        # the process is ending. Frozen objects are left out of that search.
+        gc.freeze()
+
+
+if __name__ == "__main__":
+    main()

@@ -224,7 +224,7 @@ def plot_partition(
     sensors: Sequence[Sensor],
     *,
     labels: NDArray[np.integer] | None = None,
-    standard: bool = True,
+    standard: bool | NDArray[np.integer] = True,
     annotate: bool = True,
     ax: Axes | None = None,
 ) -> PlotResult:
@@ -237,8 +237,9 @@ def plot_partition(
     sensors : sequence of Sensor
     labels : ndarray of ``grid.shape``, optional
         A partition already computed; computed here when omitted.
-    standard : bool, default True
-        Overlay the standard (nearest-node) Voronoi partition as dotted lines.
+    standard : bool or ndarray of ``grid.shape``, default True
+        Overlay the standard (nearest-node) Voronoi partition as dotted lines; an
+        array gives its labels, computed beforehand.
     annotate : bool, default True
         Write each node's parameters beside it (teams of up to :data:`MAX_LABELLED`).
 
@@ -271,9 +272,18 @@ def plot_partition(
         LineCollection(list(boundary_segments(grid, labels)), colors="black", linewidths=0.8)
     )
     handles = []
-    if standard and len(sensors) > 1:
+    if not isinstance(standard, bool):
+        plain = np.asarray(standard)
+        if plain.shape != grid.shape:
+            raise ValueError(
+                f"standard must be a bool or labels of shape {grid.shape}, got shape {plain.shape}"
+            )
+    elif standard and len(sensors) > 1:
         # f = -r^2 for every node: the standard (nearest-node) Voronoi partition.
         plain = partition(grid, pos, [QuadraticSensor()] * len(pos)).labels
+    else:
+        plain = None
+    if plain is not None:
         out["standard"] = ax.add_collection(
             LineCollection(
                 list(boundary_segments(grid, plain)),
@@ -519,13 +529,9 @@ def plot_phi(
     plane = _Plane(result, z)
     grid = plane.grid
     ax = _axes(ax)
-    n = result.snapshot_time.size
-    if not -n <= snapshot < n:
-        raise ValueError(f"snapshot {snapshot} out of range: {n} densities were saved")
+    pos = result.snapshot_positions(snapshot)
     t = result.snapshot_time[snapshot]
     phi = plane.cut(result.phi_snapshots[snapshot])
-    i = int(np.flatnonzero(result.time == t)[-1])
-    pos = result.positions[i]
     labels = plane.labels(pos)
     mask = plane.mask
     extent = (grid.lower[0], grid.upper[0], grid.lower[1], grid.upper[1])

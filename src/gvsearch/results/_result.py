@@ -19,10 +19,10 @@ from ..core._sensors import Sensor, sensor_from_dict, sensor_to_dict
 from ..core._team import OUTSIDE, Team
 from ..space._domain import Box
 from ..space._grid import Grid
-from ..space._visibility import Sight
 
 if TYPE_CHECKING:
     from ..figures._plot import PlotResult
+    from ..space._visibility import Sight
 
 __all__ = ["SearchResult"]
 
@@ -168,6 +168,10 @@ class SearchResult:
             line of sight of :attr:`mask`.
         """
         pos = np.ascontiguousarray(positions, dtype=np.float64)
+        key = (pos.shape, pos.tobytes())
+        memo = self.__dict__.get("_labels_memo")
+        if memo is not None and memo[0] == key:
+            return memo[1].copy()
         seen = None
         if self.settings.get("occlusion") and self._sight is not None:
             seen = self._sight.visible(pos, sensor_reach(self.sensors))
@@ -183,10 +187,35 @@ class SearchResult:
         labels = res.partition.labels
         if self.mask is not None:
             labels = np.where(self.mask, labels, OUTSIDE).astype(np.int32)
-        return labels
+        # The last partition is kept (and pickled with the result): figures ask again
+        # for the same positions, and a figure process gets it computed.
+        object.__setattr__(self, "_labels_memo", (key, labels))
+        return labels.copy()
+
+    def snapshot_positions(self, snapshot: int = -1) -> NDArray[np.float64]:
+        """The agents' positions when a saved density was taken.
+
+        Parameters
+        ----------
+        snapshot : int, default -1
+            Index into :attr:`snapshot_time`.
+
+        Returns
+        -------
+        ndarray of shape (n_agents, n_dims)
+            The last positions recorded at that density's time.
+        """
+        n = self.snapshot_time.size
+        if not -n <= snapshot < n:
+            raise ValueError(f"snapshot {snapshot} out of range: {n} densities were saved")
+        i = int(np.flatnonzero(self.time == self.snapshot_time[snapshot])[-1])
+        return self.positions[i]
 
     @cached_property
     def _sight(self) -> Sight | None:
+        # Imported here: numba's import is not needed to read or draw a result.
+        from ..space._visibility import Sight
+
         return None if self.mask is None else Sight(self.grid, self.mask)
 
     @cached_property

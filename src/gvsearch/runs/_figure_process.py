@@ -1,0 +1,268 @@
+"""A run's figures drawn by a second Python process while the run computes.
+
+matplotlib's import (a third of a second here) and the drawing of a run's four figures
+(over half a second) are most of a short run's wall time, and neither needs the
+simulation before its end. ``gvsearch run`` therefore starts this helper first: it
+imports matplotlib and draws a throwaway figure (fonts, the text cache) while the
+command imports numba and simulates, then draws the run's figures from the pickled
+result while the command writes the other files.
+
+The helper writes into a folder of its own inside the run's temporary folder, and its
+figures are moved beside the other files only once all of them were drawn. Whatever
+goes wrong in the helper (it could not start, it died, it took too long) leaves the
+figures to the command's own process: the same files, drawn later, and a real error
+raised there if drawing fails.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import pickle
+import shutil
+import subprocess
+import sys
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+# Only the standard library at import: the helper must start before numba's import.
+if TYPE_CHECKING:
+    import numpy as np
+    from numpy.typing import NDArray
+
+    from ..results._result import SearchResult
+
+__all__ = ["FigureProcess", "drawing_in_background"]
+
+#: Seconds a helper may take to draw a run's figures before the command draws them.
+TIMEOUT = 600.0
+
+#: The environment variable that, set to ``0``, keeps the figures in the command's process.
+ENV = "GVSEARCH_FIGURE_PROCESS"
+
+_THREADS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+# The helper runs this gvsearch, wherever it was imported from (a checkout too).
+_PACKAGE_ROOT = str(Path(__file__).resolve().parents[2])
+_CHILD = (
+    f"import sys; sys.path.insert(0, {_PACKAGE_ROOT!r}); "
+    "from gvsearch.runs._figure_process import serve; serve()"
+)
+
+
+class FigureProcess:
+    """A helper process that draws one run's figures (started on construction)."""
+
+    def __init__(self) -> None:
+        try:
+            self._proc: subprocess.Popen[bytes] | None = subprocess.Popen(
+                [sys.executable, "-c", _CHILD],
+                stdin=subprocess.PIPE,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                # No BLAS threads: the helper multiplies no matrices, and forks (_draw).
+                env={**os.environ, **dict.fromkeys(_THREADS, "1")},
+                # Its own session: Ctrl-C in the terminal is the command's to handle (it
+                # keeps a checkpoint); the command stops the helper.
+                start_new_session=True,
+            )
+        except OSError:
+            self._proc = None
+
+    @contextlib.contextmanager
+    def drawing(self, result: SearchResult, folder: str | os.PathLike[str]) -> Iterator[None]:
+        """Hand the helper the run's figures at entry; wait for them at exit.
+
+        At a normal exit the figures are moved into ``folder``, as
+        :func:`~gvsearch.runs.write_figures` would write them (and it is called where the
+        helper failed). At an exception the helper is stopped first, before the folder
+        it writes into is removed.
+        """
+        folder = Path(folder)
+        proc, self._proc = self._proc, None
+        own = None if proc is None else _send(proc, result, folder)
+        names = None
+        try:
+            try:
+                yield
+            except BaseException:
+                if proc is not None:
+                    _stop(proc)
+                raise
+            if proc is not None and own is not None:
+                names = _answer(proc, own)
+                for n in names or ():
+                    os.replace(own / n, folder / n)
+        finally:
+            if own is not None:
+                shutil.rmtree(own, ignore_errors=True)
+        if names is None:
+            from ._outputs import write_figures
+
+            write_figures(result, folder)
+
+    def close(self) -> None:
+        """Stop the helper if it was never handed a run."""
+        proc, self._proc = self._proc, None
+        if proc is not None:
+            _stop(proc)
+
+
+def _stop(proc: subprocess.Popen[bytes]) -> None:
+    proc.kill()
+    proc.communicate()
+
+
+def _standard(result: SearchResult) -> NDArray[np.int32] | None:
+    """The partition figure's standard Voronoi labels. The figures' partitions need the
+    kernel: this process has it loaded, the helper would take longer to load it than
+    to draw."""
+    from ..core._partition import partition
+    from ..core._sensors import QuadraticSensor
+
+    if result.grid.ndim != 2 or result.n_agents < 2:
+        return None
+    pos = result.positions[-1]
+    return partition(result.grid, pos, [QuadraticSensor()] * len(pos)).labels
+
+
+def _send(proc: subprocess.Popen[bytes], result: SearchResult, folder: Path) -> Path | None:
+    """Write the request into a folder of the helper's own and tell it where; None if
+    the helper is gone."""
+    own = folder / f".figures-{proc.pid}"
+    try:
+        own.mkdir()
+        # The density figure's partition, computed here and pickled with the result.
+        result.labels_at(result.snapshot_positions(-1))
+        with (own / "request.pickle").open("wb") as fh:
+            pickle.dump((result, _standard(result)), fh, protocol=5)
+        # One line: never more than the pipe holds, so this never waits for the helper.
+        assert proc.stdin is not None
+        proc.stdin.write(os.fsencode(own) + b"\n")
+        proc.stdin.flush()
+    # Anything: a custom sensor's function that does not pickle, a full disk. Whatever
+    # it was happens again, and is raised, when this process draws the figures itself.
+    except Exception:
+        shutil.rmtree(own, ignore_errors=True)
+        _stop(proc)
+        return None
+    return own
+
+
+def _answer(proc: subprocess.Popen[bytes], own: Path) -> list[str] | None:
+    """The names the helper wrote into ``own``, or None where it failed."""
+    try:
+        out, err = proc.communicate(timeout=TIMEOUT)
+    except (OSError, subprocess.TimeoutExpired):
+        _stop(proc)
+        return None
+    if proc.returncode != 0:
+        return None
+    # matplotlib's warnings, as the command's own drawing would have shown them.
+    sys.stderr.write(err.decode(errors="replace"))
+    try:
+        names = json.loads(out)
+    except ValueError:
+        return None
+    return names if all((own / n).is_file() for n in names) else None
+
+
+_early: FigureProcess | None = None
+
+
+def start_early(argv: Sequence[str]) -> None:
+    """Start the helper for a ``gvsearch run`` command line before the command line's
+    own imports (typer, rich: a fifth of a second), so that it is ready by the run's
+    end; :func:`drawing_in_background` takes it over."""
+    global _early
+    no = {"--no-figures", "--help", "-h"}
+    if argv[:1] == ["run"] and no.isdisjoint(argv) and os.environ.get(ENV, "1") != "0":
+        _early = FigureProcess()
+
+
+@contextlib.contextmanager
+def drawing_in_background(enabled: bool = True) -> Iterator[None]:
+    """Let the next :func:`~gvsearch.runs.write_run` inside the block draw its figures in a
+    helper process started now (``GVSEARCH_FIGURE_PROCESS=0`` keeps them in this one)."""
+    global _early
+    helper, _early = _early, None
+    if not enabled or os.environ.get(ENV, "1") == "0":
+        if helper is not None:
+            helper.close()
+        yield
+        return
+    helper = helper or FigureProcess()
+    from ._outputs import FIGURE_DRAWER
+
+    token = FIGURE_DRAWER.set(helper.drawing)
+    try:
+        yield
+    finally:
+        FIGURE_DRAWER.reset(token)
+        helper.close()
+
+
+def _warm_up() -> None:
+    # The first figure a process draws loads the fonts and fills matplotlib's caches.
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(2, 2))
+    ax = fig.subplots()
+    ax.imshow([[0.0, 1.0], [1.0, 0.0]])
+    ax.plot([0, 1], [0, 1], label="x")
+    ax.legend()
+    ax.set_title("x")
+    fig.colorbar(ax.images[0], ax=ax)
+    fig.canvas.draw()
+
+
+def _draw(result: SearchResult, folder: Path, standard: NDArray[np.int32] | None) -> list[str]:
+    """Draw the figures in two processes where this one can fork (Linux): the command
+    waits for them with its files written, so the second core would stand idle."""
+    from ._outputs import FIGURES, write_figures
+
+    def draw(names: tuple[str, ...]) -> list[str]:
+        return [p.name for p in write_figures(result, folder, names=names, standard=standard)]
+
+    # Two halves of about the same drawing time (0.27 and 0.31 s for a 2-D run).
+    first, second = ("partition.png", "phi.png"), ("trajectories.png", "uncertainty.png")
+    if sys.platform != "linux":
+        return draw(FIGURES)
+    read, write = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the second process: its names down the pipe, then out
+        code = 1
+        try:
+            os.close(read)
+            os.write(write, json.dumps(draw(second)).encode())
+            code = 0
+        finally:
+            sys.stderr.flush()
+            os._exit(code)
+    os.close(write)
+    mine = draw(first)
+    with os.fdopen(read, "rb") as fh:
+        theirs = fh.read()
+    if os.waitpid(pid, 0)[1] != 0:
+        raise RuntimeError("the second drawing process failed")
+    done = set(mine) | set(json.loads(theirs))
+    return [n for n in FIGURES if n in done]
+
+
+def serve() -> None:
+    """The helper's side: import, warm up, then draw the one result it is sent."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    _warm_up()
+    from . import _outputs  # noqa: F401  (what unpickling the result needs, beforehand)
+
+    line = sys.stdin.buffer.readline()
+    if not line:  # the command needed no figures
+        sys.exit(1)
+    own = Path(os.fsdecode(line.rstrip(b"\n")))
+    with (own / "request.pickle").open("rb") as fh:
+        result, standard = pickle.load(fh)
+    sys.stdout.write(json.dumps(_draw(result, own, standard)))

@@ -1,0 +1,209 @@
+"""The figure helper of ``gvsearch run``: the same PNGs as drawing in-process, and every
+way the helper can fail leaves the run's folder as the in-process drawing would."""
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+import gvsearch as gv
+from gvsearch._io import MANIFEST, read_manifest
+from gvsearch.cli import app
+from gvsearch.runs import _figure_process as fp
+from gvsearch.runs._outputs import FIGURES, write_figures, write_run
+
+EXAMPLE = Path(__file__).parent.parent / "examples" / "paper_case1_hcds.toml"
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def scenario(tmp_path_factory):
+    text = EXAMPLE.read_text().replace("cells = [200, 200]", "cells = [60, 60]")
+    path = tmp_path_factory.mktemp("scenario") / "case1.toml"
+    path.write_text(text)
+    return path
+
+
+@pytest.fixture(scope="module")
+def reference(scenario, tmp_path_factory):
+    """The figures drawn in this process, without any helper."""
+    folder = tmp_path_factory.mktemp("reference")
+    write_figures(gv.load_scenario(scenario).simulation().run(), folder)
+    return {n: (folder / n).read_bytes() for n in FIGURES}
+
+
+def run(scenario, out, *args):
+    r = runner.invoke(app, ["run", str(scenario), "--out", str(out), "-q", *args])
+    assert r.exit_code == 0, r.output
+    return r
+
+
+def assert_figures_as_reference(out, reference):
+    for name, png in reference.items():
+        assert (out / name).read_bytes() == png, name
+    # Nothing of the helper's own left behind, and the manifest lists only the outputs.
+    assert not [p for p in out.iterdir() if p.name.startswith(".") and p.name != MANIFEST]
+    assert set(read_manifest(out)["files"]) == {p.name for p in out.iterdir()} - {MANIFEST}
+
+
+def test_helper_draws_the_same_figures(scenario, reference, tmp_path, monkeypatch):
+    started = []
+    monkeypatch.setattr(fp, "_standard", lambda res, f=fp._standard: started.append(1) or f(res))
+    run(scenario, tmp_path / "out")
+    assert started  # the helper was handed the run, not bypassed
+    assert_figures_as_reference(tmp_path / "out", reference)
+
+
+def test_switched_off_by_the_environment(scenario, reference, tmp_path, monkeypatch):
+    monkeypatch.setenv(fp.ENV, "0")
+    monkeypatch.setattr(fp, "FigureProcess", None)  # would raise if constructed
+    run(scenario, tmp_path / "out")
+    assert_figures_as_reference(tmp_path / "out", reference)
+
+
+# Helpers that fail each their own way: exit with an error after writing half a figure
+# and a temporary file; claim figures they did not write; die at once; never start.
+BROKEN = {
+    "fails": (
+        "import sys, pathlib; d = pathlib.Path(sys.stdin.readline().strip()); "
+        "(d / 'phi.png').write_bytes(b'half'); (d / '.phi.x.tmp.png').write_bytes(b''); "
+        "sys.exit(3)"
+    ),
+    "lies": 'import sys; sys.stdin.readline(); print(\'["phi.png", "trajectories.png"]\')',
+    "dies": "import os; os._exit(0)",
+}
+
+
+@pytest.mark.parametrize("how", [*BROKEN, "no-interpreter"])
+def test_a_broken_helper_leaves_the_figures_to_this_process(
+    how, scenario, reference, tmp_path, monkeypatch
+):
+    if how == "no-interpreter":
+        monkeypatch.setattr(fp.sys, "executable", str(tmp_path / "no-python"))
+    else:
+        monkeypatch.setattr(fp, "_CHILD", BROKEN[how])
+    run(scenario, tmp_path / "out")
+    assert_figures_as_reference(tmp_path / "out", reference)
+
+
+def test_a_result_that_does_not_pickle_is_drawn_here(tmp_path):
+    # A custom sensor's lambda cannot be pickled for the helper.
+    sensor = gv.CustomSensor(lambda r2: 0.9 / (1 + r2), lambda r2: -0.9 / (1 + r2) ** 2)
+    grid = gv.Grid([0, 0], [4, 4], (20, 20))
+    res = gv.simulate(
+        grid,
+        [[1.0, 1.0], [3.0, 2.0]],
+        [sensor, gv.GaussianSensor(k=0.8, alpha=0.2)],
+        np.ones(grid.shape),
+        max_time=3,
+        backend="numpy",
+    )
+    with fp.drawing_in_background():
+        write_run(res, None, tmp_path / "out")
+    names = {p.name for p in (tmp_path / "out").iterdir()}
+    assert set(FIGURES) <= names and not [n for n in names if n.startswith(".figures")]
+
+
+def test_a_failed_run_stops_the_helper_and_leaves_nothing(scenario, tmp_path, monkeypatch):
+    helpers = []
+
+    class Recorded(fp.FigureProcess):
+        def __init__(self):
+            super().__init__()
+            helpers.append(self._proc)
+
+    def no_disk(self, path):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(fp, "FigureProcess", Recorded)
+    monkeypatch.setattr(gv.SearchResult, "save", no_disk)
+    res = gv.load_scenario(scenario).simulation().run()
+    with pytest.raises(OSError, match="No space"), fp.drawing_in_background():
+        write_run(res, None, tmp_path / "out")
+    (proc,) = helpers
+    assert proc.returncode is not None  # stopped, not left drawing
+    assert list(tmp_path.iterdir()) == []  # no OUT, no temporary folder recreated
+
+
+def test_an_unused_helper_is_stopped(monkeypatch):
+    helpers = []
+
+    class Recorded(fp.FigureProcess):
+        def __init__(self):
+            super().__init__()
+            helpers.append(self._proc)
+
+    monkeypatch.setattr(fp, "FigureProcess", Recorded)
+    with fp.drawing_in_background():
+        pass
+    assert helpers[0].returncode is not None
+
+
+@pytest.mark.parametrize(
+    ("argv", "starts"),
+    [
+        (["run", "s.toml", "--out", "o"], True),
+        (["run", "s.toml", "--out", "o", "--no-figures"], False),
+        (["run", "--help"], False),
+        (["sweep", "s.toml"], False),
+        ([], False),
+    ],
+)
+def test_the_script_starts_the_helper_only_for_a_run_with_figures(argv, starts, monkeypatch):
+    made = []
+    monkeypatch.setattr(fp, "FigureProcess", lambda: made.append(1) or "helper")
+    monkeypatch.setattr(fp, "_early", None)
+    fp.start_early(argv)
+    assert bool(made) == starts and (fp._early == "helper") == starts
+
+
+def test_an_early_helper_is_stopped_when_the_run_needs_no_figures():
+    fp.start_early(["run", "s.toml"])
+    proc = fp._early._proc
+    with fp.drawing_in_background(enabled=False):
+        pass
+    assert fp._early is None and proc.returncode is not None
+
+
+def test_the_helper_misses_ctrl_c_and_leaves_when_the_command_does():
+    proc = fp.FigureProcess()._proc
+    # Its own session: the terminal's Ctrl-C reaches the command (which keeps a
+    # checkpoint), not the helper.
+    assert os.getsid(proc.pid) != os.getsid(0)
+    proc.stdin.close()  # the command ended without asking for figures
+    assert proc.wait(timeout=60) == 1
+    assert proc.stderr.read() == b""
+
+
+def test_write_figures_writes_the_names_asked_for(scenario, reference, tmp_path):
+    res = gv.load_scenario(scenario).simulation().run()
+    written = write_figures(res, tmp_path, names="phi.png")
+    assert written == [tmp_path / "phi.png"] and [p.name for p in tmp_path.iterdir()] == [
+        "phi.png"
+    ]
+    assert (tmp_path / "phi.png").read_bytes() == reference["phi.png"]
+    with pytest.raises(ValueError, match=r"names must be among .*'phi\.svg'"):
+        write_figures(res, tmp_path, names=["phi.svg"])
+
+
+def test_labels_at_keeps_the_last_partition_but_hands_out_copies(scenario):
+    res = gv.load_scenario(scenario).simulation().run()
+    pos = res.snapshot_positions(-1)
+    first = res.labels_at(pos)
+    first[:] = 7
+    again = res.labels_at(pos)
+    assert not np.all(again == 7)
+    moved = res.labels_at(pos + 0.5)
+    assert not np.array_equal(moved, again)
+    with pytest.raises(ValueError, match="snapshot 99 out of range"):
+        res.snapshot_positions(99)
+
+
+def test_plot_partition_takes_standard_labels_of_the_grid_only(scenario):
+    from gvsearch.figures import plot_partition
+
+    res = gv.load_scenario(scenario).simulation().run()
+    with pytest.raises(ValueError, match=r"standard must be a bool or labels of shape \(60, 60\)"):
+        plot_partition(res.grid, res.positions[-1], res.sensors, standard=np.zeros((3, 3)))
