@@ -484,7 +484,10 @@ def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, qx, qy, az, bz0, c_age
 def _grown(a, size, used):
     """``a`` copied into a new array of ``size`` entries (the first ``used`` kept)."""
     out = np.empty(size, dtype=a.dtype)
-    out[:used] = a[:used]
+    # A loop, not ``out[:used] = a[:used]``: slice assignment brings numba's formatted
+    # shape-mismatch error, whose string code took 4 s of the kernel's first compilation.
+    for i in range(used):
+        out[i] = a[i]
     return out
 
 
