@@ -144,6 +144,9 @@ def run(
     no OUT behind. Ctrl-C stops after the current time step and keeps a checkpoint in
     OUT.checkpoint/, as --checkpoint-every N does every N steps; `gvsearch run
     --resume OUT` continues from it and gives the same results as an uninterrupted run.
+
+    The figures are drawn by a helper process while the run computes (set
+    GVSEARCH_FIGURE_PROCESS=0 to draw them in this one).
     """
     if resume is not None:
         out = resume
