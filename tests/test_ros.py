@@ -101,9 +101,15 @@ def test_a_killed_node_is_absorbed_and_rejoins_from_its_saved_state(tmp_path):
     for tr in tracks[:3]:
         assert tr["times"][-1] == 80
     sizes = np.array([tr["cell_sizes"] for tr in tracks[:3]])
-    without = [k for k, nb in enumerate(tracks[0]["neighbors"]) if 3 not in nb and k > killed_at]
+    # Instants at which each of the three had dropped robot 3: each drops it on its own
+    # timeout, so on a busy machine one may drop it an instant before another.
+    without = [
+        k
+        for k in range(killed_at + 1, len(tracks[0]["neighbors"]))
+        if all(3 not in tr["neighbors"][k] for tr in tracks[:3])
+    ]
     assert without, "robot 3 was never dropped"
-    # Before the crash robot 3 owns cells; once dropped, the others share all of them.
+    # Before the crash robot 3 owns cells; once all dropped it, they share all of them.
     assert sizes[:, killed_at - 1].sum() < n_cells
     assert all(sizes[:, k].sum() == n_cells for k in without)
     # It came back: resumed from its file, and counted as a neighbour again.
