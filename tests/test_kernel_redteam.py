@@ -98,6 +98,26 @@ def test_changing_the_tile_between_passes_with_one_workspace(monkeypatch):
         assert_same_pass(_pass(grid, pos, team, ws), b)
 
 
+def test_a_workspace_follows_the_parallel_threshold_set_between_passes(monkeypatch):
+    from gvsearch.core import _numba_kernel as kernel
+
+    calls = []
+    for name in ("fused_pass", "fused_pass_serial"):
+        compiled = getattr(kernel, name)
+        monkeypatch.setattr(
+            kernel, name, lambda *a, _f=compiled, _n=name: calls.append(_n) or _f(*a)
+        )
+    grid = gv.Grid.square(1.0, 64)
+    pos = np.array([[0.2, 0.3], [0.7, 0.6]])
+    team = Team([gv.GaussianSensor(k=0.8, alpha=0.5)] * 2)
+    ws = Workspace(grid)
+    first = _pass(grid, pos, team, ws)
+    for threshold in (1, 1 << 30, 1):
+        monkeypatch.setattr(config, "PARALLEL_MIN_CELLS", threshold)
+        assert_same_pass(_pass(grid, pos, team, ws), first)
+    assert calls[1:] == ["fused_pass", "fused_pass_serial", "fused_pass"]
+
+
 @pytest.mark.parametrize("family", ["gaussian", "quadratic"])
 def test_range_edges_on_cell_centres_with_exact_ties(family):
     """Agents on cell centres of a grid of exactly representable centres (a quarter

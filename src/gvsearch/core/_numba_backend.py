@@ -102,7 +102,13 @@ def numba_pass(
         )
     # One geometry per workspace, for this very grid object (another grid of the same
     # shape may have other axes) and the tunables, which may change between passes.
-    tunables = (config.TILE_2D, config.TILE_3D, config.BLOCK_2D, config.BLOCK_3D)
+    tunables = (
+        config.TILE_2D,
+        config.TILE_3D,
+        config.BLOCK_2D,
+        config.BLOCK_3D,
+        config.PARALLEL_MIN_CELLS,
+    )
     entry = ws.prepared.get("numba")
     if entry is None or entry[0] is not grid or entry[1] != tunables:
         entry = ws.prepared["numba"] = (grid, tunables, _geometry(grid, ws))
