@@ -375,6 +375,15 @@ BAD = {
         ),
         r"density: the prior has no mass inside the area",
     ),
+    "ring_without_end": (
+        lambda p, t: _edit(
+            p,
+            'kind = "regions"\nfile = "lake_bled_regions.geojson"\nrest = 0.4',
+            'kind = "rings"\ncenter_lonlat = [14.1045, 46.3625]\nradii = [100.0, inf]\n'
+            "probabilities = [0.5, 0.3]",
+        ),
+        r"density\.radii\[1\]: Input should be a finite number \(got inf\)",
+    ),
     "region_outside": (
         lambda p, t: (t / "lake_bled_regions.geojson").write_text(
             json.dumps(

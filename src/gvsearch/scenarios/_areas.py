@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
-from pydantic import BaseModel, ConfigDict, Field, PositiveFloat, PositiveInt, model_validator
+from pydantic import BaseModel, ConfigDict, Field, PositiveInt, model_validator
 
 from ..space._area import Area, AreaError
 from ..space._domain import Domain
@@ -35,6 +35,8 @@ __all__ = [
 ]
 
 Unit = Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)]
+# Metres: finite (pydantic's PositiveFloat lets inf through, a ring without an end).
+Metres = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 Pair = Annotated[list[Finite], Field(min_length=2, max_length=2)]
 
@@ -63,7 +65,7 @@ class AreaSpec(_Model):
 
     file: str
     crs: str = "auto"
-    cell: PositiveFloat = 10.0
+    cell: Metres = 10.0
 
     def build(self, base_dir: Path) -> Area:
         try:
@@ -122,7 +124,7 @@ class RingsDensity(_Model):
     kind: Literal["rings"]
     center: Pair | None = None
     center_lonlat: Pair | None = None
-    radii: list[PositiveFloat] = Field(min_length=1)
+    radii: list[Metres] = Field(min_length=1)
     probabilities: list[Unit] = Field(min_length=1)
 
     @model_validator(mode="after")
