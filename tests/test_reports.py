@@ -3,6 +3,7 @@ opened in headless Chromium, offline."""
 
 from __future__ import annotations
 
+import base64
 import csv
 import io
 import json
@@ -589,6 +590,38 @@ def test_long_fine_runs_are_decimated_to_fit(tmp_path):
     shown = res.search_count[frames["index"]]
     assert len(frames["density"]["levels"]) == len(np.unique(shown))
     assert path.stat().st_size < 7_000_000
+
+
+def test_cell_boundaries_leave_out_faces_on_the_search_space_edge():
+    from gvsearch.reports._figures import _boundaries
+
+    grid = gv.Grid([0.0, 0.0], [4.0, 3.0], (4, 3))
+    labels = np.array([[0, 0, -2], [0, 1, -2], [1, 1, -2], [-2, -2, -2]])
+    pts = _boundaries(grid, labels)
+    faces = pts.reshape(-1, 3, 2)[:, :2]  # each segment: two points and a NaN row
+    # Only the faces between agent 0 and agent 1 cells: x = 1 at y in [1, 2], x = 2 at
+    # y in [0, 1], y = 1 at x in [1, 2].
+    got = sorted(tuple(map(tuple, f.tolist())) for f in faces)
+    assert got == [((1.0, 1.0), (1.0, 2.0)), ((1.0, 1.0), (2.0, 1.0)), ((2.0, 0.0), (2.0, 1.0))]
+
+
+def test_an_area_runs_cell_boundaries_are_its_masked_partitions(tmp_path):
+    from gvsearch.core._team import OUTSIDE
+    from gvsearch.reports._figures import _boundaries, _coarse, trajectory_figure
+
+    scenario = tmp_path / "lake.toml"
+    text = (EXAMPLES / "areas" / "lake_bled.toml").read_text()
+    text = text.replace('"lake_bled', f'"{EXAMPLES / "areas"}/lake_bled')
+    scenario.write_text(text.replace("max_time = 3000.0", "max_time = 20.0"))
+    res = gv.run(scenario, out=tmp_path / "run", figures=False)
+    frames = trajectory_figure(read_run(tmp_path / "run")).frames
+    coarse, picks = _coarse(res.grid)
+    i = frames["index"][-1]
+    labels = gv.partition(coarse, res.positions[i], res.sensors).labels
+    masked = np.where(res.mask[np.ix_(*picks)], labels, OUTSIDE)
+    drawn = base64.b64decode(frames["cells"]["points"][-1])
+    assert drawn == _boundaries(coarse, masked).tobytes()
+    assert drawn != _boundaries(coarse, labels).tobytes()  # the mask made a difference
 
 
 def test_run_report_flag_writes_and_lists_the_report(tmp_path):

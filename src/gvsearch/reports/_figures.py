@@ -12,6 +12,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 import gvsearch as gv
+from gvsearch.core._team import OUTSIDE
 
 from ._read import Comparison, Run, Sweep
 from ._team import VORONOI
@@ -186,12 +187,15 @@ def _coarse(grid: gv.Grid) -> tuple[gv.Grid, tuple[NDArray[np.int64], ...]]:
 
 def _boundaries(grid: gv.Grid, labels: NDArray[np.integer]) -> NDArray[np.float32]:
     """Cell faces between different labels as polyline points, shape (n, 2), NaN rows
-    breaking the line; runs of faces along one grid line are merged into one segment."""
+    breaking the line; runs of faces along one grid line are merged into one segment.
+    Faces with a cell outside the search space (``OUTSIDE``) on either side separate no
+    two agents' cells and are left out."""
     (x0, y0), (hx, hy) = grid.lower, grid.spacing
     pieces = []
     for axis in (0, 1):
         a = np.moveaxis(labels, axis, 0)
-        line, along = np.nonzero(a[1:] != a[:-1])  # face after cell `line`, at `along`
+        face = (a[1:] != a[:-1]) & (a[1:] != OUTSIDE) & (a[:-1] != OUTSIDE)
+        line, along = np.nonzero(face)  # face after cell `line`, at `along`
         if not line.size:
             continue
         order = np.lexsort((along, line))
@@ -308,12 +312,14 @@ def trajectory_figure(run: Run) -> Animated:
         }
     # Other strategies' searches do not follow the partition: no cells drawn for them.
     if flat and result.strategy in VORONOI:
-        cells = [
-            _boundaries(
-                coarse, gv.partition(coarse, result.positions[i, :, :2], result.sensors).labels
-            )
-            for i in at
-        ]
+        # The labels of the box's partition, where its cells are the search space's.
+        inside = None if result.mask is None else result.mask[np.ix_(*picks)]
+        cells = []
+        for i in at:
+            labels = gv.partition(coarse, result.positions[i, :, :2], result.sensors).labels
+            if inside is not None:
+                labels = np.where(inside, labels, OUTSIDE)
+            cells.append(_boundaries(coarse, labels))
         frames["cells"] = {"trace": len(data), "points": [_b64(c) for c in cells]}
         data.append(
             go.Scatter(
