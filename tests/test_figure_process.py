@@ -1,7 +1,12 @@
 """The figure helper of ``gvsearch run``: the same PNGs as drawing in-process, and every
 way the helper can fail leaves the run's folder as the in-process drawing would."""
 
+import contextlib
 import os
+import signal
+import sys
+import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -207,3 +212,80 @@ def test_plot_partition_takes_standard_labels_of_the_grid_only(scenario):
     res = gv.load_scenario(scenario).simulation().run()
     with pytest.raises(ValueError, match=r"standard must be a bool or labels of shape \(60, 60\)"):
         plot_partition(res.grid, res.positions[-1], res.sensors, standard=np.zeros((3, 3)))
+
+
+# A helper that forks as _draw does; both processes say they started (a file named by
+# their pid), then "draw" for a minute and would write a figure into the folder they
+# were handed, recreating it as atomic_write does.
+SLOW = (
+    "import os, sys, time, pathlib; d = pathlib.Path(sys.stdin.readline().strip()); "
+    "os.fork(); (d / f'{os.getpid()}.pid').write_text(''); time.sleep(60); "
+    "d.mkdir(parents=True, exist_ok=True); (d / 'phi.png').write_bytes(b'late')"
+)
+
+
+def _alive(pid):
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except FileNotFoundError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="the helper forks on Linux only")
+@pytest.mark.parametrize("when", ["writing", "waiting"])
+def test_an_interrupted_run_stops_the_helper_and_the_half_it_forked(
+    when, scenario, tmp_path, monkeypatch
+):
+    """Ctrl-C while the other files are written, or while the command waits for the
+    figures: neither of the helper's processes is left drawing into the removed folder."""
+    helpers, pids = [], []
+
+    class Recorded(fp.FigureProcess):
+        def __init__(self):
+            super().__init__()
+            helpers.append(self._proc)
+
+    def started(own):
+        deadline = time.monotonic() + 60
+        while len(list(own.glob("*.pid"))) < 2 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        pids.extend(int(p.stem) for p in own.glob("*.pid"))
+
+    def interrupted_save(self, path):
+        started(next(Path(path).parent.glob(".figures-*")))
+        raise KeyboardInterrupt
+
+    waiting = threading.Event()
+
+    def answer(proc, own, real=fp._answer):
+        waiting.set()
+        return real(proc, own)
+
+    def ctrl_c():  # the terminal's SIGINT, once the command waits for the figures
+        waiting.wait(60)
+        started(next((tmp_path).glob(".out.*/.figures-*")))
+        time.sleep(0.2)
+        os.kill(os.getpid(), signal.SIGINT)
+
+    monkeypatch.setattr(fp, "_CHILD", SLOW)
+    monkeypatch.setattr(fp, "FigureProcess", Recorded)
+    res = gv.load_scenario(scenario).simulation().run()
+    if when == "writing":
+        monkeypatch.setattr(gv.SearchResult, "save", interrupted_save)
+    else:
+        monkeypatch.setattr(fp, "_answer", answer)
+        threading.Thread(target=ctrl_c, daemon=True).start()
+    try:
+        t0 = time.monotonic()
+        with pytest.raises(KeyboardInterrupt), fp.drawing_in_background():
+            write_run(res, None, tmp_path / "out")
+        (proc,) = helpers
+        assert proc.returncode is not None
+        assert time.monotonic() - t0 < 30  # the forked half was not waited for
+        assert len(pids) == 2 and not [p for p in pids if _alive(p)]
+        assert list(tmp_path.iterdir()) == []
+    finally:
+        for p in pids:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(p, signal.SIGKILL)

@@ -21,6 +21,7 @@ import json
 import os
 import pickle
 import shutil
+import signal
 import subprocess
 import sys
 from collections.abc import Iterator, Sequence
@@ -82,19 +83,21 @@ class FigureProcess:
         """
         folder = Path(folder)
         proc, self._proc = self._proc, None
-        own = None if proc is None else _send(proc, result, folder)
+        own = None
         names = None
         try:
-            try:
-                yield
-            except BaseException:
-                if proc is not None:
-                    _stop(proc)
-                raise
+            own = None if proc is None else _send(proc, result, folder)
+            yield
             if proc is not None and own is not None:
                 names = _answer(proc, own)
                 for n in names or ():
                     os.replace(own / n, folder / n)
+        # Anything, Ctrl-C while waiting for the figures too: a helper left drawing
+        # would recreate the folders removed after this (atomic_write makes parents).
+        except BaseException:
+            if proc is not None:
+                _stop(proc)
+            raise
         finally:
             if own is not None:
                 shutil.rmtree(own, ignore_errors=True)
@@ -111,7 +114,14 @@ class FigureProcess:
 
 
 def _stop(proc: subprocess.Popen[bytes]) -> None:
-    proc.kill()
+    """Kill the helper and the process it forked to draw (_draw), then reap it."""
+    # Not yet reaped, so its pid is still the id of its process group (its own session).
+    if proc.returncode is None:
+        if hasattr(os, "killpg"):
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.killpg(proc.pid, signal.SIGKILL)
+        else:
+            proc.kill()
     proc.communicate()
 
 
