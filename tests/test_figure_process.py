@@ -289,3 +289,24 @@ def test_an_interrupted_run_stops_the_helper_and_the_half_it_forked(
         for p in pids:
             with contextlib.suppress(ProcessLookupError):
                 os.kill(p, signal.SIGKILL)
+
+
+def test_the_script_stops_its_early_helper_on_a_bad_command_line(monkeypatch):
+    helpers = []
+
+    class Recorded(fp.FigureProcess):
+        def __init__(self):
+            super().__init__()
+            helpers.append(self._proc)
+
+    monkeypatch.setattr(fp, "FigureProcess", Recorded)
+    monkeypatch.setattr(fp, "_early", None)
+    monkeypatch.setattr(sys, "argv", ["gvsearch", "run", "--no-such-option"])
+    from gvsearch.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main()
+    assert exc.value.code == 2
+    (proc,) = helpers
+    assert proc.returncode is not None  # not left to notice the command's end itself
+    assert fp._early is None

@@ -17,9 +17,13 @@ def main() -> None:
     """Entry point of the ``gvsearch`` script."""
     # Before the command line's own imports: `gvsearch run` draws its figures in a
     # helper process, and the sooner it starts the sooner it is ready.
-    from ..runs._figure_process import start_early
+    from ..runs._figure_process import start_early, stop_early
 
     start_early(sys.argv[1:])
-    from ._app import main as run_app
+    try:
+        from ._app import main as run_app
 
-    run_app()
+        run_app()
+    finally:
+        # A bad command line exits before the run command takes the helper over.
+        stop_early()

@@ -192,6 +192,15 @@ def start_early(argv: Sequence[str]) -> None:
         _early = FigureProcess()
 
 
+def stop_early() -> None:
+    """Stop the helper :func:`start_early` started, where no command took it over (the
+    command line was wrong, the command stopped before its run)."""
+    global _early
+    helper, _early = _early, None
+    if helper is not None:
+        helper.close()
+
+
 @contextlib.contextmanager
 def drawing_in_background(enabled: bool = True) -> Iterator[None]:
     """Let the next :func:`~gvsearch.runs.write_run` inside the block draw its figures in a
