@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import json
+import pickle
 import shutil
+import subprocess
+import sys
 import warnings
 from pathlib import Path
 
@@ -399,3 +402,31 @@ def test_an_occluded_run_resumes_exactly_and_only_with_occlusion(tmp_path: Path)
     _same(resumed(sim, 5, tmp_path / "state.npz"), sim().run())
     with pytest.raises(ValueError, match="another scenario or settings"):
         sim(occlusion=False).restore(tmp_path / "state.npz")
+
+
+def test_a_pickled_result_leaves_its_line_of_sight_behind(tmp_path: Path) -> None:
+    """The Sight is a cache of the mask, rebuilt where needed: unpickling one would
+    import numba and scipy (``gvsearch run``'s figure process unpickles the result)."""
+    area = _island()
+    opts = gv.SimulationOptions(occlusion=True, control=gv.Saturated(0.5, 3.0), max_time=2)
+    team = [gv.GaussianSensor(0.9, 2e-3), gv.GaussianSensor(0.8, 1e-3)]
+    res = gv.Simulation(
+        area, [[10.0, 10.0], [110.0, 70.0]], team, area.grid.uniform(), options=opts
+    ).run()
+    moved = res.positions[-1] + 2.0
+    labels = res.labels_at(moved)
+    assert res.__dict__.get("_sight") is not None
+    (tmp_path / "result.pickle").write_bytes(pickle.dumps(res))
+    again = pickle.loads((tmp_path / "result.pickle").read_bytes())
+    assert "_sight" not in again.__dict__
+    assert np.array_equal(
+        again.labels_at(res.positions[-1] + 1.0), res.labels_at(res.positions[-1] + 1.0)
+    )
+    assert np.array_equal(again.labels_at(moved), labels)
+    probe = (
+        "import pickle, sys; "
+        f"pickle.loads(open({str(tmp_path / 'result.pickle')!r}, 'rb').read()); "
+        "print('numba' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["False"]

@@ -218,6 +218,14 @@ class SearchResult:
 
         return None if self.mask is None else Sight(self.grid, self.mask)
 
+    def __getstate__(self) -> dict[str, Any]:
+        # Pickled without its line of sight, rebuilt from the mask where needed: the
+        # Sight is a cache, and unpickling one imports numba and scipy (a second of
+        # `gvsearch run`'s figure process, which needs neither).
+        state = dict(self.__dict__)
+        state.pop("_sight", None)
+        return state
+
     @cached_property
     def cell_sizes(self) -> NDArray[np.int64]:
         """Grid cells owned by each agent in the final partition, shape (n_agents,)."""
