@@ -21,6 +21,13 @@ from gvsearch.runs._outputs import FIGURES, write_figures, write_run
 
 EXAMPLE = Path(__file__).parent.parent / "examples" / "paper_case1_hcds.toml"
 runner = CliRunner()
+WARM_HERE = fp._warm_here
+
+
+@pytest.fixture(autouse=True)
+def helper_even_here(monkeypatch):
+    """The helper draws these tests' runs, though this process has run and drawn before."""
+    monkeypatch.setattr(fp, "_warm_here", lambda: False)
 
 
 @pytest.fixture(scope="module")
@@ -310,3 +317,17 @@ def test_the_script_stops_its_early_helper_on_a_bad_command_line(monkeypatch):
     (proc,) = helpers
     assert proc.returncode is not None  # not left to notice the command's end itself
     assert fp._early is None
+
+
+def test_a_process_that_has_run_before_draws_its_run_itself(
+    scenario, reference, tmp_path, monkeypatch
+):
+    # The in-process command line (tests, a notebook): numba and matplotlib are loaded,
+    # and a helper would be slower to start than the drawing here. The script's early
+    # helper is still used (start_early, before the script's own imports).
+    monkeypatch.setattr(fp, "_warm_here", WARM_HERE)
+    assert "numba" in sys.modules  # the reference ran in this process
+
+    monkeypatch.setattr(fp, "FigureProcess", None)  # would raise if constructed
+    run(scenario, tmp_path / "out")
+    assert_figures_as_reference(tmp_path / "out", reference)

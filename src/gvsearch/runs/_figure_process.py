@@ -201,13 +201,24 @@ def stop_early() -> None:
         helper.close()
 
 
+def _warm_here() -> bool:
+    """Whether this process has the kernel or matplotlib loaded already: a command line
+    run in-process after another (tests, a notebook). A helper started now would not
+    start while this process imports them: it would take longer to start (an
+    interpreter, numpy's and matplotlib's imports: most of a second of CPU) than this
+    process takes to draw."""
+    return "numba" in sys.modules or "matplotlib.figure" in sys.modules
+
+
 @contextlib.contextmanager
 def drawing_in_background(enabled: bool = True) -> Iterator[None]:
     """Let the next :func:`~gvsearch.runs.write_run` inside the block draw its figures in a
-    helper process started now (``GVSEARCH_FIGURE_PROCESS=0`` keeps them in this one)."""
+    helper process: the one :func:`start_early` started, else one started now unless
+    this process has run or drawn before (``GVSEARCH_FIGURE_PROCESS=0`` keeps them in
+    this process in any case)."""
     global _early
     helper, _early = _early, None
-    if not enabled or os.environ.get(ENV, "1") == "0":
+    if not enabled or os.environ.get(ENV, "1") == "0" or (helper is None and _warm_here()):
         if helper is not None:
             helper.close()
         yield
