@@ -21,6 +21,7 @@ import json
 import os
 import pickle
 import shutil
+import signal
 import subprocess
 import sys
 from collections.abc import Iterator, Sequence
@@ -82,19 +83,21 @@ class FigureProcess:
         """
         folder = Path(folder)
         proc, self._proc = self._proc, None
-        own = None if proc is None else _send(proc, result, folder)
+        own = None
         names = None
         try:
-            try:
-                yield
-            except BaseException:
-                if proc is not None:
-                    _stop(proc)
-                raise
+            own = None if proc is None else _send(proc, result, folder)
+            yield
             if proc is not None and own is not None:
                 names = _answer(proc, own)
                 for n in names or ():
                     os.replace(own / n, folder / n)
+        # Anything, Ctrl-C while waiting for the figures too: a helper left drawing
+        # would recreate the folders removed after this (atomic_write makes parents).
+        except BaseException:
+            if proc is not None:
+                _stop(proc)
+            raise
         finally:
             if own is not None:
                 shutil.rmtree(own, ignore_errors=True)
@@ -111,7 +114,14 @@ class FigureProcess:
 
 
 def _stop(proc: subprocess.Popen[bytes]) -> None:
-    proc.kill()
+    """Kill the helper and the process it forked to draw (_draw), then reap it."""
+    # Not yet reaped, so its pid is still the id of its process group (its own session).
+    if proc.returncode is None:
+        if hasattr(os, "killpg"):
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.killpg(proc.pid, signal.SIGKILL)
+        else:
+            proc.kill()
     proc.communicate()
 
 
@@ -182,13 +192,33 @@ def start_early(argv: Sequence[str]) -> None:
         _early = FigureProcess()
 
 
+def stop_early() -> None:
+    """Stop the helper :func:`start_early` started, where no command took it over (the
+    command line was wrong, the command stopped before its run)."""
+    global _early
+    helper, _early = _early, None
+    if helper is not None:
+        helper.close()
+
+
+def _warm_here() -> bool:
+    """Whether this process has the kernel or matplotlib loaded already: a command line
+    run in-process after another (tests, a notebook). A helper started now would not
+    start while this process imports them: it would take longer to start (an
+    interpreter, numpy's and matplotlib's imports: most of a second of CPU) than this
+    process takes to draw."""
+    return "numba" in sys.modules or "matplotlib.figure" in sys.modules
+
+
 @contextlib.contextmanager
 def drawing_in_background(enabled: bool = True) -> Iterator[None]:
     """Let the next :func:`~gvsearch.runs.write_run` inside the block draw its figures in a
-    helper process started now (``GVSEARCH_FIGURE_PROCESS=0`` keeps them in this one)."""
+    helper process: the one :func:`start_early` started, else one started now unless
+    this process has run or drawn before (``GVSEARCH_FIGURE_PROCESS=0`` keeps them in
+    this process in any case)."""
     global _early
     helper, _early = _early, None
-    if not enabled or os.environ.get(ENV, "1") == "0":
+    if not enabled or os.environ.get(ENV, "1") == "0" or (helper is None and _warm_here()):
         if helper is not None:
             helper.close()
         yield
