@@ -118,6 +118,29 @@ def test_a_result_that_does_not_pickle_is_drawn_here(tmp_path):
     assert set(FIGURES) <= names and not [n for n in names if n.startswith(".figures")]
 
 
+def test_an_error_computing_the_partitions_is_the_runs_own(scenario, tmp_path, monkeypatch):
+    # Ctrl-C inside the kernel comes out of numba as a SystemError: it must stop the
+    # run, as it would with the figures drawn in this process, not be taken for a
+    # helper failure and drawn around.
+    def interrupted(result):
+        raise SystemError("<numba kernel> returned a result with an exception set")
+
+    helpers = []
+
+    class Recorded(fp.FigureProcess):
+        def __init__(self):
+            super().__init__()
+            helpers.append(self._proc)
+
+    monkeypatch.setattr(fp, "FigureProcess", Recorded)
+    monkeypatch.setattr(fp, "_standard", interrupted)
+    res = gv.load_scenario(scenario).simulation().run()
+    with pytest.raises(SystemError, match="exception set"), fp.drawing_in_background():
+        write_run(res, None, tmp_path / "out")
+    assert helpers[0].returncode is not None
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_a_failed_run_stops_the_helper_and_leaves_nothing(scenario, tmp_path, monkeypatch):
     helpers = []
 
@@ -186,7 +209,8 @@ def test_the_helper_misses_ctrl_c_and_leaves_when_the_command_does():
     assert os.getsid(proc.pid) != os.getsid(0)
     proc.stdin.close()  # the command ended without asking for figures
     assert proc.wait(timeout=60) == 1
-    assert proc.stderr.read() == b""
+    # (matplotlib may say it builds its font cache, on a machine's first import)
+    assert b"Traceback" not in proc.stderr.read()
 
 
 def test_write_figures_writes_the_names_asked_for(scenario, reference, tmp_path):

@@ -141,20 +141,23 @@ def _standard(result: SearchResult) -> NDArray[np.int32] | None:
 def _send(proc: subprocess.Popen[bytes], result: SearchResult, folder: Path) -> Path | None:
     """Write the request into a folder of the helper's own and tell it where; None if
     the helper is gone."""
+    # The density figure's partition, computed here and pickled with the result. Out of
+    # the try below: an error here (Ctrl-C inside the kernel too) is the run's own.
+    result.labels_at(result.snapshot_positions(-1))
+    request = (result, _standard(result))
     own = folder / f".figures-{proc.pid}"
     try:
         own.mkdir()
-        # The density figure's partition, computed here and pickled with the result.
-        result.labels_at(result.snapshot_positions(-1))
         with (own / "request.pickle").open("wb") as fh:
-            pickle.dump((result, _standard(result)), fh, protocol=5)
+            pickle.dump(request, fh, protocol=5)
         # One line: never more than the pipe holds, so this never waits for the helper.
         assert proc.stdin is not None
         proc.stdin.write(os.fsencode(own) + b"\n")
         proc.stdin.flush()
-    # Anything: a custom sensor's function that does not pickle, a full disk. Whatever
-    # it was happens again, and is raised, when this process draws the figures itself.
-    except Exception:
+    # A custom sensor's function that does not pickle (PicklingError, AttributeError or
+    # TypeError, by what it is), a full disk, a helper gone. Whatever it was happens
+    # again, and is raised, if drawing in this process fails too.
+    except (OSError, pickle.PicklingError, AttributeError, TypeError):
         shutil.rmtree(own, ignore_errors=True)
         _stop(proc)
         return None
