@@ -515,7 +515,7 @@ def _sweep_chunk(c, n_chunks, geom, team, fields, flags, s0, s1, by_agent):
     nbx = (nx + bx - 1) // bx
     nby = (ny + by - 1) // by
     nbz = (nz + bz - 1) // bz
-    everyone = np.arange(n_agents)
+    everyone = np.empty(n_agents, dtype=np.int64)
     bidx = np.empty(n_agents, dtype=np.int64)
     tidx = np.empty(n_agents, dtype=np.int64)
     ridx = np.empty(n_agents, dtype=np.int64)
@@ -543,15 +543,25 @@ def _sweep_chunk(c, n_chunks, geom, team, fields, flags, s0, s1, by_agent):
     c_mode = np.empty(cap, dtype=np.int64)
     c_base = np.empty(cap)
     c_eb = np.empty(cap)
-    mode = np.zeros(n_agents, dtype=np.int64)
+    mode = np.empty(n_agents, dtype=np.int64)
     erow = np.empty((n_agents, bz))
     # The block whose tiles erow[j, zt-th tile's cells] was computed for, per agent.
-    erow_block = np.full((n_agents, block[2]), -1, dtype=np.int64)
+    erow_block = np.empty((n_agents, block[2]), dtype=np.int64)
     best = np.empty((2, n_row))
     slot = np.empty((2, n_row), dtype=np.int64)
     fval = np.empty((2, n_row))
-    w = np.zeros(n_row)
-    fe = np.zeros(n_row)
+    w = np.empty(n_row)
+    fe = np.empty(n_row)
+    # Set by loops, not made by np.arange, np.zeros or np.full: each of those is one
+    # more numba overload to compile on a machine's first run (about 1 s together).
+    for j in range(n_agents):
+        everyone[j] = j
+        mode[j] = 0
+        for t in range(block[2]):
+            erow_block[j, t] = -1
+    for z in range(n_row):
+        w[z] = 0.0
+        fe[z] = 0.0
     # The row loops read phi and the mask and write phi_out unconditionally: without
     # them they use the adapter's stand-ins (at least a row long) and a sink of their own.
     phi1 = phi.reshape(phi.size)
@@ -766,8 +776,12 @@ def fused_pass_serial(geom, team, fields, flags):
     """:func:`fused_pass` on the calling thread: for small grids, where waking numba's
     threads costs more than the sweep itself."""
     n_agents = team[0].shape[0]
-    s0 = np.zeros(n_agents)
-    s1 = np.zeros((n_agents, 3))
-    h_agent = np.zeros(n_agents)
+    s0 = np.empty(n_agents)
+    s1 = np.empty((n_agents, 3))
+    h_agent = np.empty(n_agents)
+    for j in range(n_agents):  # a loop, not np.zeros: see _sweep_chunk
+        s0[j] = h_agent[j] = 0.0
+        for k in range(3):
+            s1[j, k] = 0.0
     h_sum = _sweep_chunk(0, 1, geom, team, fields, flags, s0, s1, h_agent)
     return s0, s1, h_sum, h_agent
