@@ -140,6 +140,19 @@ def test_existing_output_is_kept_unless_overwrite(tmp_path):
     assert not any(p.suffix == ".png" for p in out.iterdir())
 
 
+@pytest.mark.parametrize(
+    ("flags", "drawn"), [((), False), (("--figures",), True), (("--no-figures",), False)]
+)
+def test_figures_flag_overrides_the_scenarios_output_setting(tmp_path, flags, drawn):
+    scen = coarse(EXAMPLE_DIR / "paper_case1_hcds.toml", tmp_path)
+    scen.write_text(scen.read_text() + "\n[output]\nfigures = false\n")
+    out = tmp_path / "out"
+    r = runner.invoke(app, ["run", str(scen), "--out", str(out), "-q", *flags])
+    assert r.exit_code == 0, r.output
+    assert (out / "summary.json").is_file()
+    assert any(p.suffix == ".png" for p in out.iterdir()) == drawn
+
+
 @pytest.mark.parametrize("out", [".", "..", "$PWD", "file", "dangling"])
 def test_unusable_out_is_refused_before_any_work(tmp_path, monkeypatch, out):
     scen = coarse(EXAMPLES[0], tmp_path)

@@ -125,8 +125,14 @@ def run(
         bool, typer.Option("--overwrite", help="Replace OUT if it already holds files.")
     ] = False,
     figures: Annotated[
-        bool, typer.Option("--figures/--no-figures", help="Write the PNG figures.")
-    ] = True,
+        bool | None,
+        typer.Option(
+            "--figures/--no-figures",
+            help="Write the PNG figures [default: the scenario's output.figures, true "
+            "unless it says otherwise; a resumed run's own setting].",
+            show_default=False,
+        ),
+    ] = None,
     checkpoint_every: Annotated[
         int | None,
         typer.Option(help="Write a checkpoint every N time steps (to OUT.checkpoint/).", min=1),
@@ -157,7 +163,7 @@ def run(
     from ..runs._figure_process import drawing_in_background
 
     # Started first: the helper imports matplotlib while this process imports numba.
-    with drawing_in_background(figures):
+    with drawing_in_background(figures is not False):
         _run(scenario, out, quiet, overwrite, figures, checkpoint_every, resume, report_html)
 
 
@@ -166,7 +172,7 @@ def _run(
     out: Path,
     quiet: bool,
     overwrite: bool,
-    figures: bool,
+    figures: bool | None,
     checkpoint_every: int | None,
     resume: Path | None,
     report_html: bool,
@@ -202,7 +208,7 @@ def _run(
             scenario,
             out=out,
             overwrite=overwrite,
-            figures=None if figures else False,
+            figures=figures,
             checkpoint_every=checkpoint_every,
             resume=resume is not None,
             progress=progress,
