@@ -100,6 +100,15 @@ def test_a_broken_helper_leaves_the_figures_to_this_process(
     assert_figures_as_reference(tmp_path / "out", reference)
 
 
+def test_a_large_result_is_drawn_here(scenario, reference, tmp_path, monkeypatch):
+    sent = []
+    monkeypatch.setattr(fp, "MAX_SNAPSHOT_BYTES", 1000)
+    monkeypatch.setattr(fp.pickle, "dump", lambda *a, **k: sent.append(1))
+    run(scenario, tmp_path / "out")
+    assert not sent
+    assert_figures_as_reference(tmp_path / "out", reference)
+
+
 def test_a_result_that_does_not_pickle_is_drawn_here(tmp_path):
     # A custom sensor's lambda cannot be pickled for the helper.
     sensor = gv.CustomSensor(lambda r2: 0.9 / (1 + r2), lambda r2: -0.9 / (1 + r2) ** 2)

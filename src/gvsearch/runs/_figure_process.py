@@ -40,6 +40,11 @@ __all__ = ["FigureProcess", "drawing_in_background"]
 #: Seconds a helper may take to draw a run's figures before the command draws them.
 TIMEOUT = 600.0
 
+#: Results whose saved densities are larger are drawn in the command's process: writing
+#: and reading them again (every snapshot, where the figures draw one) would take
+#: longer than the drawing it overlaps, and as much disk as the result itself.
+MAX_SNAPSHOT_BYTES = 1 << 28
+
 #: The environment variable that, set to ``0``, keeps the figures in the command's process.
 ENV = "GVSEARCH_FIGURE_PROCESS"
 
@@ -140,7 +145,10 @@ def _standard(result: SearchResult) -> NDArray[np.int32] | None:
 
 def _send(proc: subprocess.Popen[bytes], result: SearchResult, folder: Path) -> Path | None:
     """Write the request into a folder of the helper's own and tell it where; None if
-    the helper is gone."""
+    the helper is gone or the result too large to be worth the copy."""
+    if result.phi_snapshots.nbytes > MAX_SNAPSHOT_BYTES:
+        _stop(proc)
+        return None
     # The density figure's partition, computed here and pickled with the result. Out of
     # the try below: an error here (Ctrl-C inside the kernel too) is the run's own.
     result.labels_at(result.snapshot_positions(-1))
