@@ -100,12 +100,23 @@ def test_from_scenario_path_and_object_agree():
 # ---------------------------------------------------------------------- the HCDS expert
 
 
-@pytest.mark.parametrize("name", ["paper_case1", "range_limited", "search_3d", "saturated"])
+LAKE = ROOT / "examples" / "areas" / "lake_bled.toml"
+
+
+def _env(name):
+    if name == "lake_bled":  # an area: shore and keep-out zones
+        return SearchEnv(gv.load_scenario(LAKE), randomize=False)
+    return make(name, randomize=False)
+
+
+@pytest.mark.parametrize(
+    "name", ["paper_case1", "range_limited", "search_3d", "saturated", "lake_bled"]
+)
 def test_hcds_policy_reproduces_simulate(name):
-    env = make(name, randomize=False)
+    env = _env(name)
     sc = env.scenario
     ref = gv.simulate(
-        sc.grid(),
+        sc.space(),
         sc.positions(),
         sc.sensors(),
         sc.initial_density(),
@@ -246,6 +257,22 @@ def test_speed_limits_hold_and_positions_stay_inside():
     step = np.linalg.norm(env.simulation.positions - before, axis=1)
     assert np.all(step <= 1.0 + 1e-12)  # max_speed 1, dt 1
     assert np.all(env.simulation.positions >= 0)
+
+
+def test_an_area_keeps_its_agents_and_density_inside():
+    env = SearchEnv(gv.load_scenario(LAKE), max_steps=30)
+    env.reset(seed=3)
+    sim = env.simulation
+    area = env.scenario.space()
+    outside = ~area.mask
+    spaces = {a: env.action_space(a) for a in env.agents}
+    for a, space in spaces.items():
+        space.seed(7)
+    while env.agents:
+        env.step({a: spaces[a].sample() for a in env.agents})
+        assert np.all(area.contains(sim.positions))
+        assert not sim.phi[outside].any()
+        assert np.all(sim.current.partition.labels[outside] == -2)
 
 
 def test_discrete_moves():

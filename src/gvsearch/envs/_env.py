@@ -306,7 +306,9 @@ class SearchEnv(ParallelEnv):
             self._rng = np.random.default_rng(seed)
         rng = self._rng if self._randomize else None
         positions, sensors, phi0 = self._episode_team(rng)
-        sim = Simulation(self.grid, positions, sensors, phi0, options=self._options)
+        # The scenario's space, an area's keep-out zones and shore included: agents move
+        # along free paths and the density lives on the area's cells only.
+        sim = Simulation(self.scenario.space(), positions, sensors, phi0, options=self._options)
         self.simulation = sim
         self._params = _sensor_params(sim.team.sensors, self.grid.diameter)
         self._sum0 = float(sim.phi.sum())
