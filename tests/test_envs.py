@@ -266,8 +266,8 @@ def test_an_area_keeps_its_agents_and_density_inside():
     area = env.scenario.space()
     outside = ~area.mask
     spaces = {a: env.action_space(a) for a in env.agents}
-    for a, space in spaces.items():
-        space.seed(7)
+    for i, space in enumerate(spaces.values()):
+        space.seed(7 + i)
     while env.agents:
         env.step({a: spaces[a].sample() for a in env.agents})
         assert np.all(area.contains(sim.positions))
