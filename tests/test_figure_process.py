@@ -30,6 +30,20 @@ def helper_even_here(monkeypatch):
     monkeypatch.setattr(fp, "_warm_here", lambda: False)
 
 
+@pytest.fixture
+def helpers(monkeypatch):
+    """The processes of the helpers started during the test, in order."""
+    started = []
+
+    class Recorded(fp.FigureProcess):
+        def __init__(self):
+            super().__init__()
+            started.append(self._proc)
+
+    monkeypatch.setattr(fp, "FigureProcess", Recorded)
+    return started
+
+
 @pytest.fixture(scope="module")
 def scenario(tmp_path_factory):
     text = EXAMPLE.read_text().replace("cells = [200, 200]", "cells = [60, 60]")
@@ -127,21 +141,15 @@ def test_a_result_that_does_not_pickle_is_drawn_here(tmp_path):
     assert set(FIGURES) <= names and not [n for n in names if n.startswith(".figures")]
 
 
-def test_an_error_computing_the_partitions_is_the_runs_own(scenario, tmp_path, monkeypatch):
+def test_an_error_computing_the_partitions_is_the_runs_own(
+    scenario, tmp_path, monkeypatch, helpers
+):
     # Ctrl-C inside the kernel comes out of numba as a SystemError: it must stop the
     # run, as it would with the figures drawn in this process, not be taken for a
     # helper failure and drawn around.
     def interrupted(result):
         raise SystemError("<numba kernel> returned a result with an exception set")
 
-    helpers = []
-
-    class Recorded(fp.FigureProcess):
-        def __init__(self):
-            super().__init__()
-            helpers.append(self._proc)
-
-    monkeypatch.setattr(fp, "FigureProcess", Recorded)
     monkeypatch.setattr(fp, "_standard", interrupted)
     res = gv.load_scenario(scenario).simulation().run()
     with pytest.raises(SystemError, match="exception set"), fp.drawing_in_background():
@@ -150,18 +158,12 @@ def test_an_error_computing_the_partitions_is_the_runs_own(scenario, tmp_path, m
     assert list(tmp_path.iterdir()) == []
 
 
-def test_a_failed_run_stops_the_helper_and_leaves_nothing(scenario, tmp_path, monkeypatch):
-    helpers = []
-
-    class Recorded(fp.FigureProcess):
-        def __init__(self):
-            super().__init__()
-            helpers.append(self._proc)
-
+def test_a_failed_run_stops_the_helper_and_leaves_nothing(
+    scenario, tmp_path, monkeypatch, helpers
+):
     def no_disk(self, path):
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(fp, "FigureProcess", Recorded)
     monkeypatch.setattr(gv.SearchResult, "save", no_disk)
     res = gv.load_scenario(scenario).simulation().run()
     with pytest.raises(OSError, match="No space"), fp.drawing_in_background():
@@ -171,15 +173,7 @@ def test_a_failed_run_stops_the_helper_and_leaves_nothing(scenario, tmp_path, mo
     assert list(tmp_path.iterdir()) == []  # no OUT, no temporary folder recreated
 
 
-def test_an_unused_helper_is_stopped(monkeypatch):
-    helpers = []
-
-    class Recorded(fp.FigureProcess):
-        def __init__(self):
-            super().__init__()
-            helpers.append(self._proc)
-
-    monkeypatch.setattr(fp, "FigureProcess", Recorded)
+def test_an_unused_helper_is_stopped(helpers):
     with fp.drawing_in_background():
         pass
     assert helpers[0].returncode is not None
@@ -275,16 +269,11 @@ def _alive(pid):
 @pytest.mark.skipif(sys.platform != "linux", reason="the helper forks on Linux only")
 @pytest.mark.parametrize("when", ["writing", "waiting"])
 def test_an_interrupted_run_stops_the_helper_and_the_half_it_forked(
-    when, scenario, tmp_path, monkeypatch
+    when, scenario, tmp_path, monkeypatch, helpers
 ):
     """Ctrl-C while the other files are written, or while the command waits for the
     figures: neither of the helper's processes is left drawing into the removed folder."""
-    helpers, pids = [], []
-
-    class Recorded(fp.FigureProcess):
-        def __init__(self):
-            super().__init__()
-            helpers.append(self._proc)
+    pids = []
 
     def started(own):
         deadline = time.monotonic() + 60
@@ -309,7 +298,6 @@ def test_an_interrupted_run_stops_the_helper_and_the_half_it_forked(
         os.kill(os.getpid(), signal.SIGINT)
 
     monkeypatch.setattr(fp, "_CHILD", SLOW)
-    monkeypatch.setattr(fp, "FigureProcess", Recorded)
     res = gv.load_scenario(scenario).simulation().run()
     if when == "writing":
         monkeypatch.setattr(gv.SearchResult, "save", interrupted_save)
@@ -331,15 +319,7 @@ def test_an_interrupted_run_stops_the_helper_and_the_half_it_forked(
                 os.kill(p, signal.SIGKILL)
 
 
-def test_the_script_stops_its_early_helper_on_a_bad_command_line(monkeypatch):
-    helpers = []
-
-    class Recorded(fp.FigureProcess):
-        def __init__(self):
-            super().__init__()
-            helpers.append(self._proc)
-
-    monkeypatch.setattr(fp, "FigureProcess", Recorded)
+def test_the_script_stops_its_early_helper_on_a_bad_command_line(monkeypatch, helpers):
     monkeypatch.setattr(fp, "_early", None)
     monkeypatch.setattr(sys, "argv", ["gvsearch", "run", "--no-such-option"])
     from gvsearch.cli import main
