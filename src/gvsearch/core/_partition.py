@@ -30,7 +30,7 @@ from numpy.typing import ArrayLike, NDArray
 from ..space._domain import Domain, as_domain
 from ..space._grid import Grid
 from ._backends import Backend, resolve_backend
-from ._sensors import Sensor, check_sensors
+from ._sensors import QuadraticSensor, Sensor, check_sensors
 from ._team import Team, Workspace, check_can_search
 
 __all__ = [
@@ -383,6 +383,13 @@ def partition(
     """
     res = voronoi_pass(space, positions, sensors, None, backend=backend, occlusion=occlusion)
     return res.partition
+
+
+def standard_labels(space: Space, positions: ArrayLike) -> NDArray[np.int32]:
+    """Labels of the standard (nearest-node) Voronoi partition: ``f = -r^2`` for every
+    node, the overlay the partition figures draw."""
+    pos = np.asarray(positions, dtype=np.float64)
+    return partition(space, pos, [QuadraticSensor()] * len(pos)).labels
 
 
 def centroids(

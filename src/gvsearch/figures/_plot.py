@@ -32,8 +32,8 @@ from matplotlib.patches import Patch
 from matplotlib.ticker import MaxNLocator
 from numpy.typing import ArrayLike, NDArray
 
-from ..core._partition import partition
-from ..core._sensors import QuadraticSensor, Sensor
+from ..core._partition import partition, standard_labels
+from ..core._sensors import Sensor
 from ..core._team import OUTSIDE, UNREACHED
 from ..space._grid import Grid
 
@@ -279,8 +279,7 @@ def plot_partition(
                 f"standard must be a bool or labels of shape {grid.shape}, got shape {plain.shape}"
             )
     elif standard and len(sensors) > 1:
-        # f = -r^2 for every node: the standard (nearest-node) Voronoi partition.
-        plain = partition(grid, pos, [QuadraticSensor()] * len(pos)).labels
+        plain = standard_labels(grid, pos)
     else:
         plain = None
     if plain is not None:
