@@ -134,13 +134,11 @@ def _standard(result: SearchResult) -> NDArray[np.int32] | None:
     """The partition figure's standard Voronoi labels. The figures' partitions need the
     kernel: this process has it loaded, the helper would take longer to load it than
     to draw."""
-    from ..core._partition import partition
-    from ..core._sensors import QuadraticSensor
+    from ..core._partition import standard_labels
 
     if result.grid.ndim != 2 or result.n_agents < 2:
         return None
-    pos = result.positions[-1]
-    return partition(result.grid, pos, [QuadraticSensor()] * len(pos)).labels
+    return standard_labels(result.grid, result.positions[-1])
 
 
 def _send(proc: subprocess.Popen[bytes], result: SearchResult, folder: Path) -> Path | None:
@@ -193,13 +191,17 @@ def _answer(proc: subprocess.Popen[bytes], own: Path) -> list[str] | None:
 _early: FigureProcess | None = None
 
 
+def _switched_off() -> bool:
+    return os.environ.get(ENV, "1") == "0"
+
+
 def start_early(argv: Sequence[str]) -> None:
     """Start the helper for a ``gvsearch run`` command line before the command line's
     own imports (typer, rich: a fifth of a second), so that it is ready by the run's
     end; :func:`drawing_in_background` takes it over."""
     global _early
     no = {"--no-figures", "--help", "-h"}
-    if argv[:1] == ["run"] and no.isdisjoint(argv) and os.environ.get(ENV, "1") != "0":
+    if argv[:1] == ["run"] and no.isdisjoint(argv) and not _switched_off():
         _early = FigureProcess()
 
 
@@ -228,13 +230,11 @@ def drawing_in_background(enabled: bool = True) -> Iterator[None]:
     this process has run or drawn before (``GVSEARCH_FIGURE_PROCESS=0`` keeps them in
     this process in any case)."""
     global _early
-    helper, _early = _early, None
-    if not enabled or os.environ.get(ENV, "1") == "0" or (helper is None and _warm_here()):
-        if helper is not None:
-            helper.close()
+    if not enabled or _switched_off() or (_early is None and _warm_here()):
+        stop_early()
         yield
         return
-    helper = helper or FigureProcess()
+    helper, _early = _early or FigureProcess(), None
     from ._outputs import FIGURE_DRAWER
 
     token = FIGURE_DRAWER.set(helper.drawing)
