@@ -2,6 +2,7 @@
 way the helper can fail leaves the run's folder as the in-process drawing would."""
 
 import contextlib
+import gc
 import os
 import signal
 import sys
@@ -322,6 +323,10 @@ def test_an_interrupted_run_stops_the_helper_and_the_half_it_forked(
 def test_the_script_stops_its_early_helper_on_a_bad_command_line(monkeypatch, helpers):
     monkeypatch.setattr(fp, "_early", None)
     monkeypatch.setattr(sys, "argv", ["gvsearch", "run", "--no-such-option"])
+    # The script's gc settings are for its own short process, not for this test run:
+    # rarer full collections left a failed dask Client's garbage to a later test.
+    monkeypatch.setattr(gc, "set_threshold", lambda *args: None)
+    monkeypatch.setattr(gc, "freeze", lambda: None)
     from gvsearch.cli import main
 
     with pytest.raises(SystemExit) as exc:
