@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import gc
 import hashlib
 import itertools
 import json
@@ -485,12 +486,18 @@ def _dask(workers: int, scheduler: str | None) -> Iterator[Callable]:
         cluster.scheduler.http_server.stop()
         client = Client(cluster)
     else:
+        failed: str | None = None
         try:
             client = Client(scheduler, timeout=_CONNECT_TIMEOUT)
         except (OSError, ValueError, TypeError) as exc:
-            raise SweepError(
-                f"--scheduler {scheduler!r}: cannot connect ({type(exc).__name__}: {exc})"
-            ) from None
+            failed = f"--scheduler {scheduler!r}: cannot connect ({type(exc).__name__}: {exc})"
+        if failed is not None:
+            # The half-built Client is garbage in a reference cycle; collected later, at
+            # whatever moment, its __del__ closes its loop runner, and inside the next
+            # LocalCluster's start (which holds the runner's lock) that deadlocked. The
+            # exception that kept it alive is gone here: collect it now.
+            gc.collect()
+            raise SweepError(failed)
 
     def submit_all(runs: list[SweepRun]) -> Iterator[dict[str, Any]]:
         futures = [
