@@ -1,5 +1,11 @@
 """The fused numba kernel against the numpy reference, on randomized scenarios."""
 
+import os
+import signal
+import subprocess
+import sys
+import time
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -166,3 +172,106 @@ def test_row_narrowing_keeps_exact_ties_and_near_ties(ndim, family):
         a = gv.voronoi_pass(grid, pos, team, grid.uniform(), backend="numba")
         b = gv.voronoi_pass(grid, pos, team, grid.uniform(), backend="numpy")
         assert_same_pass(a, b)
+
+
+def _threaded_pass(monkeypatch, threads, grid, pos, team, phi):
+    import numba
+
+    from gvsearch.core import config
+
+    monkeypatch.setattr(config, "PARALLEL_MIN_CELLS", 1)
+    monkeypatch.setattr(numba, "get_num_threads", lambda: threads)
+    return gv.voronoi_pass(grid, pos, team, phi, search=True, backend="numba")
+
+
+def test_the_parallel_sums_do_not_depend_on_the_threads(monkeypatch):
+    """Each chunk of blocks has its own partial sums, and the chunks are summed in one
+    order: the same bits with 1 to 5 threads sharing the chunks (the chunk count is
+    fixed here), and the serial pass's labels."""
+    from gvsearch.core import config
+
+    # Tiles as blocks: 80 blocks, so that every thread count below gets 12 chunks.
+    monkeypatch.setattr(config, "BLOCK_2D", (1, 1))
+    rng = np.random.default_rng(11)
+    grid = gv.Grid([0.0, 0.0], [9.0, 7.0], (300, 230))
+    pos = random_positions(rng, grid, 40)
+    team = random_team(rng, 40, radius=True, quadratic=False)
+    phi = rng.random(grid.shape)
+    passes = []
+    for threads in (1, 2, 3, 4, 6):
+        monkeypatch.setattr(config, "CHUNKS_PER_THREAD", 12 // threads)
+        passes.append(_threaded_pass(monkeypatch, threads, grid, pos, team, phi))
+    first = passes[0]
+    for other in passes[1:]:
+        assert np.array_equal(other.partition.labels, first.partition.labels)
+        assert np.array_equal(other.mass, first.mass)
+        assert np.array_equal(other.centroids, first.centroids)
+        assert np.array_equal(other.phi, first.phi)
+        assert other.objective == first.objective
+    monkeypatch.setattr(config, "PARALLEL_MIN_CELLS", 1 << 40)
+    assert_same_pass(gv.voronoi_pass(grid, pos, team, phi, search=True, backend="numba"), first)
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="needs os.fork")
+def test_a_forked_process_runs_the_parallel_pass(monkeypatch):
+    """The pass's thread pool is the parent's only in the parent: a forked child has none
+    of its threads, and a pool it inherited would wait for them forever."""
+    rng = np.random.default_rng(5)
+    grid = gv.Grid.square(3.0, 200)
+    pos = random_positions(rng, grid, 6)
+    team = random_team(rng, 6, radius=False, quadratic=False)
+    phi = rng.random(grid.shape)
+    parent = _threaded_pass(monkeypatch, 2, grid, pos, team, phi)
+    pid = os.fork()
+    if pid == 0:  # the child: never returns into pytest
+        code = 1
+        try:
+            child = _threaded_pass(monkeypatch, 2, grid, pos, team, phi)
+            code = 0 if np.array_equal(child.mass, parent.mass) else 2
+        finally:
+            os._exit(code)
+    deadline = time.monotonic() + 60
+    while (done := os.waitpid(pid, os.WNOHANG))[0] == 0 and time.monotonic() < deadline:
+        time.sleep(0.02)
+    if done[0] == 0:
+        os.kill(pid, signal.SIGKILL)
+        os.waitpid(pid, 0)
+        pytest.fail("the forked child's parallel pass did not finish in 60 s")
+    assert os.waitstatus_to_exitcode(done[1]) == 0
+
+
+def test_one_compiled_sweep_serves_every_pass():
+    """A machine's first run compiles the sweep (and with it the row loops, which only
+    the sweep calls) once, whatever the pass: serial or threaded, 2-D or 3-D, masked or
+    not, with or without a density or a search, Gaussian, quadratic or mixed teams. A
+    second specialization (a literal argument, an unsigned index, a writable array where
+    another pass has a read-only one) costs every user 10 s more of compilation. In a
+    fresh process, so that no other test's passes count."""
+    script = """
+import numpy as np
+import gvsearch as gv
+from gvsearch.core import config
+from gvsearch.core import _numba_kernel as kernel
+
+from gvsearch.bench._bench import _DiscWithHoles
+
+rng = np.random.default_rng(0)
+cube = [gv.Grid([0.0] * 3, [4.0] * 3, (n,) * 3) for n in (20, 48)]
+spaces = [gv.Grid.square(4.0, 40), gv.Grid.square(4.0, 400), *cube,
+          _DiscWithHoles(gv.Grid.square(4.0, 60))]
+teams = [[gv.GaussianSensor(0.8, 1.0)] * 3, [gv.QuadraticSensor()] * 3,
+         [gv.GaussianSensor(0.8, 1.0), gv.QuadraticSensor(), gv.GaussianSensor(0.5, 0.3)]]
+for space in spaces:
+    grid = getattr(space, "grid", space)
+    pos = grid.lower + rng.random((3, grid.ndim)) * (grid.upper - grid.lower)
+    for team in teams:
+        gv.partition(space, pos, team)
+        phi = rng.random(grid.shape)
+        gv.voronoi_pass(space, pos, team, phi, search=team is teams[0])
+assert max(g.n_cells for g in (getattr(s, "grid", s) for s in spaces)) >= config.PARALLEL_MIN_CELLS
+print(len(kernel._sweep.signatures))
+"""
+    out = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, check=True
+    )
+    assert out.stdout.split() == ["1"]

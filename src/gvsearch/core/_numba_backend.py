@@ -138,12 +138,14 @@ def numba_pass(
 
         if config.NUM_THREADS is not None:
             numba.set_num_threads(config.NUM_THREADS)
+        threads = numba.get_num_threads()
         s0, s1, h_sum, h_agent = _kernel().fused_pass(
             g.geom,
             (pos3, *team.compiled),
             fields,
             flags,
-            config.CHUNKS_PER_THREAD * numba.get_num_threads(),
+            config.CHUNKS_PER_THREAD * threads,
+            threads,
         )
     out_phi = phi_out.reshape(grid.shape) if searching else phi
     return ws.labels, ws.value, out_phi, s0, s1[:, 3 - d :], float(h_sum), h_agent

@@ -20,7 +20,7 @@ each agent's score is a quadratic in the row coordinate, and an agent that anoth
 beats on the whole row, by a margin above rounding, is dropped (:func:`_dominated`).
 A row with one candidate is labelled, valued, searched and summed in one loop, a row
 with several ranks them in SIMD loops and then sums each candidate's cells. The exact
-part (candidates, distances along the row's fixed axes) runs in :func:`_sweep_chunk`;
+part (candidates, distances along the row's fixed axes) runs in :func:`_sweep`;
 the row loops, the only code compiled with reassociation so that their sums vectorize,
 in :func:`_tile`, whose docstring says why distances and labels stay exact.
 
@@ -37,6 +37,9 @@ exactly as without a mask, and only tiles that straddle the boundary test each c
 from __future__ import annotations
 
 import math
+import os
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any
 
 import numba
 import numpy as np
@@ -53,6 +56,13 @@ _NEG_INF = -math.inf
 # factors (see _node): e^-700 is far above the smallest normal double (about e^-708),
 # so both factors stay normal above it.
 _SPLIT_MIN = -700.0
+
+
+def _inner(**options: Any) -> Any:
+    """``numba.njit`` for the functions that only compiled code calls: without the
+    wrappers that let Python and C call them, each compiles in about two thirds of the
+    time (1 s of a machine's first run). numba's type hints omit these two options."""
+    return numba.njit(cache=True, no_cpython_wrapper=True, no_cfunc_wrapper=True, **options)  # type: ignore[call-overload]
 
 
 @intrinsic
@@ -93,7 +103,7 @@ def _score(kind, a, b, r2, log_space):
 
 # Not inlined: it runs once per tile, not per cell, and inlining its two call sites
 # costs a quarter of the first-run compile time for no measurable speed.
-@numba.njit(cache=True)
+@_inner()
 def _candidates(src, n_src, box, pos, kind, pa, pb, r2max, log_space, out_idx, ub):
     """Agents of ``src[:n_src]`` that can win some cell of ``box``.
 
@@ -134,7 +144,7 @@ def _candidates(src, n_src, box, pos, kind, pa, pb, r2max, log_space, out_idx, u
     return n
 
 
-@numba.njit(cache=True)
+@_inner()
 def _row_candidates(
     src, n_src, qx, qy, zn2, zf2, pos, kind, pa, pb, r2max, log_space, out_idx, ub
 ):
@@ -209,7 +219,7 @@ def _dominated(aj, bj, rj, cj, ak, bk, rk, ck, lo, hi):
     return upper < -(_DOMINANCE_MARGIN * size + _DOMINANCE_FLOOR)
 
 
-@numba.njit(cache=True)
+@_inner()
 def _references(scores, n, lo, hi):
     """The best of the row candidates ``0..n-1`` at the row's two ends and its middle,
     among those that reach the whole row: up to three positions, -1 where none.
@@ -235,7 +245,7 @@ def _references(scores, n, lo, hi):
     return r0, r1, r2
 
 
-@numba.njit(cache=True)
+@_inner()
 def _count_inside(mask, x0, x1, y0, y1, z0, z1):
     """Number of cells of the box ``[x0, x1) x [y0, y1) x [z0, z1)`` inside the mask."""
     n = 0
@@ -246,7 +256,7 @@ def _count_inside(mask, x0, x1, y0, y1, z0, z1):
     return n
 
 
-@numba.njit(cache=True)
+@_inner()
 def _fill(fields, do_search, label, x0, x1, y0, y1, z0, z1):
     """Give a box of cells one of the negative labels (their density passes through)."""
     phi, labels, value, phi_out, _ = fields
@@ -266,7 +276,7 @@ _LOG = 2  # Gaussian in log space where f may be subnormal: ranked by log f, f =
 _LINEAR = 3  # Gaussian in a team that cannot rank in log space: ranked by f = exp(log f)
 
 
-@numba.njit(cache=True)
+@_inner()
 def _tile_mode(kind, log_space, a, b, px, py, pz, box):
     """How a candidate's node function is evaluated on a tile (see _node)."""
     if kind == KIND_QUADRATIC:
@@ -309,7 +319,7 @@ def _label(agent, own, inside):
     return OUTSIDE + np.int64(inside) + np.int64(own) * (agent - UNREACHED)
 
 
-@numba.njit(cache=True, fastmath={"reassoc"})
+@_inner(fastmath={"reassoc"})
 def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, qx, qy, az, bz0, c_agent, c_mode,
           c_base, c_eb, pos, kind, pa, pb, r2max, erow, phi, labels, value, phi_out, mask,
           want_moments, do_search, has_mask, best, slot, fval, w, fe, s0, s1,
@@ -330,7 +340,7 @@ def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, qx, qy, az, bz0, c_age
 
     Compiled with reassociation (fastmath={"reassoc"}): that lets the compiler
     vectorize the floating-point sums, and changes them only by rounding. Distances stay
-    exact: ``base`` comes from _sweep_chunk, compiled without it, through memory, so
+    exact: ``base`` comes from _sweep, compiled without it, through memory, so
     ``base + d * d`` has no chain of additions to reorder, and scores and values
     involve no sums. So labels are exactly those of the numpy reference.
 
@@ -352,7 +362,7 @@ def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, qx, qy, az, bz0, c_age
         n = seg_n[r]
         first = seg_first[r]
         # A row without a density, a search or a mask reads and writes the stand-ins
-        # of _sweep_chunk (offset 0), so that the loops never branch on them.
+        # of _sweep (offset 0), so that the loops never branch on them.
         po = lo if want_moments else zero
         oo = lo if do_search else zero
         mo = lo if has_mask else zero
@@ -480,7 +490,7 @@ def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, qx, qy, az, bz0, c_age
     return removed
 
 
-@numba.njit(cache=True)
+@_inner()
 def _grown(a, size, used):
     """``a`` copied into a new array of ``size`` entries (the first ``used`` kept)."""
     out = np.empty(size, dtype=a.dtype)
@@ -491,11 +501,12 @@ def _grown(a, size, used):
     return out
 
 
-@numba.njit(cache=True)
-def _sweep_chunk(c, n_chunks, geom, team, fields, flags, s0, s1, by_agent):
-    """Sweep the blocks ``c, c + n_chunks, ...`` of the grid; returns their sum of
-    ``phi * f_best``, adds each agent's centroid sums into ``s0`` and ``s1`` and its
-    share of that sum into ``by_agent``.
+@numba.njit(cache=True, nogil=True)
+def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h, part_ha):
+    """Sweep the blocks of chunks ``c0`` to ``c1 - 1`` of ``n_chunks``, chunk ``c``
+    holding the blocks ``c, c + n_chunks, ...``; adds into ``part_h[c]`` their sum of
+    ``phi * f_best``, into ``part_s0[c]`` and ``part_s1[c]`` each agent's centroid sums
+    and into ``part_ha[c]`` its share of that sum.
 
     ``geom`` is (ax, ay, az, tile, block), ``team`` (pos, kind, pa, pb, r2max),
     ``fields`` (phi, labels, value, phi_out, mask) and ``flags`` (log_space,
@@ -571,8 +582,10 @@ def _sweep_chunk(c, n_chunks, geom, team, fields, flags, s0, s1, by_agent):
     mask1 = mask.reshape(mask.size)
     # The negative labels typed int64, not literals: one compilation of _fill for both.
     outside, unreached = np.int64(OUTSIDE), np.int64(UNREACHED)
-    h_acc = 0.0
-    for b in range(c, nbx * nby * nbz, n_chunks):
+    for b in range(nbx * nby * nbz):
+        c = b % n_chunks
+        if c < c0 or c >= c1:
+            continue
         # Blocks are numbered in C order over (nbx, nby, nbz), like the cells, so that
         # consecutive blocks of a chunk touch neighbouring memory.
         bx0 = (b // (nbz * nby)) * bx
@@ -704,21 +717,25 @@ def _sweep_chunk(c, n_chunks, geom, team, fields, flags, s0, s1, by_agent):
                                     math.exp(pa[j] - pb[j] * bs) if mode[j] == _SPLIT else 0.0
                                 )
                                 used += 1
-        h_acc += _tile(
+        part_h[c] += _tile(
             n_seg, seg_lo, seg_z0, seg_n, seg_first, count, qx, qy, az, bz0, c_agent, c_mode,
             c_base, c_eb, pos, kind, pa, pb, r2max, erow, phi1, labels1, value1, out1, mask1,
-            want_moments, do_search, has_mask, best, slot, fval, w, fe, s0, s1, by_agent,
+            want_moments, do_search, has_mask, best, slot, fval, w, fe, part_s0[c],
+            part_s1[c], part_ha[c],
         )  # fmt: skip
-    return h_acc
 
 
-@numba.njit(cache=True, parallel=True)
-def fused_pass(geom, team, fields, flags, n_chunks):
-    """Label every cell and accumulate per-agent centroid sums, on numba's threads.
+def fused_pass(geom, team, fields, flags, n_chunks, n_threads):
+    """Label every cell and accumulate per-agent centroid sums, on ``n_threads`` threads.
 
     Two levels of pruning: each block of ``block`` tiles keeps the agents that can win
     somewhere in it; each tile keeps those of its block's agents that can win somewhere
-    in the tile. Blocks are dealt round-robin to ``n_chunks`` independent partial sums.
+    in the tile. Blocks are dealt round-robin to ``n_chunks`` independent partial sums,
+    and the chunks in equal runs to the threads, so the sums do not depend on timing.
+
+    The threads are Python's, each running the compiled sweep with the GIL released,
+    not numba's ``prange``: a parallel numba function links in, optimizes and emits
+    the whole sweep once more, which made it 13 s of a machine's first run.
 
     Parameters
     ----------
@@ -741,6 +758,8 @@ def fused_pass(geom, team, fields, flags, n_chunks):
         updated density); read ``mask``.
     n_chunks : int
         Independent partial sums; a few per thread balances uneven blocks.
+    n_threads : int
+        Threads that share the chunks, the calling one included.
 
     Returns
     -------
@@ -760,28 +779,52 @@ def fused_pass(geom, team, fields, flags, n_chunks):
         b = tile[k] * block[k]
         n_blocks *= (n + b - 1) // b
     n_chunks = max(1, min(n_blocks, n_chunks))
+    n_threads = max(1, min(n_chunks, n_threads))
     part_s0 = np.zeros((n_chunks, n_agents))
     part_s1 = np.zeros((n_chunks, n_agents, 3))
     part_h = np.zeros(n_chunks)
     part_ha = np.zeros((n_chunks, n_agents))
-    for c in numba.prange(n_chunks):
-        part_h[c] = _sweep_chunk(
-            c, n_chunks, geom, team, fields, flags, part_s0[c], part_s1[c], part_ha[c]
-        )
+
+    def run(t):
+        # Thread t takes the t-th of n_threads equal runs of chunks.
+        c0, c1 = t * n_chunks // n_threads, (t + 1) * n_chunks // n_threads
+        _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h, part_ha)
+
+    others = [_pool(n_threads - 1).submit(run, t) for t in range(1, n_threads)]
+    try:
+        run(0)
+    finally:
+        for f in others:
+            f.result()
     return part_s0.sum(axis=0), part_s1.sum(axis=0), part_h.sum(), part_ha.sum(axis=0)
 
 
-@numba.njit(cache=True)
+_POOL: tuple[int, int, ThreadPoolExecutor] | None = None
+
+
+def _pool(size):
+    """A pool of ``size`` threads for :func:`fused_pass`, kept between passes; a new one
+    after a fork (the parent's threads do not exist in the child) or a change of size."""
+    global _POOL
+    if _POOL is None or _POOL[:2] != (os.getpid(), size):
+        if _POOL is not None and _POOL[0] == os.getpid():
+            _POOL[2].shutdown(wait=False)
+        _POOL = (os.getpid(), size, ThreadPoolExecutor(size, thread_name_prefix="gvsearch"))
+    return _POOL[2]
+
+
 def fused_pass_serial(geom, team, fields, flags):
     """:func:`fused_pass` on the calling thread: for small grids, where waking numba's
-    threads costs more than the sweep itself."""
+    threads costs more than the sweep itself.
+
+    Plain Python around the compiled sweep, on purpose: a compiled function links in the
+    code of every function it calls, and optimizes and emits all of it once more, which
+    made this three-line wrapper 3 s of a machine's first run.
+    """
     n_agents = team[0].shape[0]
-    s0 = np.empty(n_agents)
-    s1 = np.empty((n_agents, 3))
-    h_agent = np.empty(n_agents)
-    for j in range(n_agents):  # a loop, not np.zeros: see _sweep_chunk
-        s0[j] = h_agent[j] = 0.0
-        for k in range(3):
-            s1[j, k] = 0.0
-    h_sum = _sweep_chunk(0, 1, geom, team, fields, flags, s0, s1, h_agent)
-    return s0, s1, h_sum, h_agent
+    s0 = np.zeros((1, n_agents))
+    s1 = np.zeros((1, n_agents, 3))
+    h_sum = np.zeros(1)
+    h_agent = np.zeros((1, n_agents))
+    _sweep(0, 1, 1, geom, team, fields, flags, s0, s1, h_sum, h_agent)
+    return s0[0], s1[0], h_sum[0], h_agent[0]
