@@ -536,7 +536,12 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
     scores = np.empty((n_agents, 5))
     # Rows are narrowed by dominance (_dominated) where the ranking compares log f
     # or -r^2, not where it compares f itself: exp may round distinct scores to one.
-    narrowable = log_space or np.all(kind == KIND_QUADRATIC)
+    narrowable = log_space
+    if not log_space:
+        # A loop, not np.all(kind == ...): two overloads less to compile (0.2 s).
+        narrowable = True
+        for j in range(n_agents):
+            narrowable &= kind[j] == KIND_QUADRATIC
     box = np.empty(6)
     n_row = tile[2]
     # Rows of a block: segments of its rows, one per tile along the contiguous axis.
