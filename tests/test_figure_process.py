@@ -96,10 +96,29 @@ BROKEN = {
     "fails": (
         "import sys, pathlib; d = pathlib.Path(sys.stdin.readline().strip()); "
         "(d / 'phi.png').write_bytes(b'half'); (d / '.phi.x.tmp.png').write_bytes(b''); "
+        "print('Traceback ...', file=sys.stderr); print('OSError: no fonts', file=sys.stderr); "
         "sys.exit(3)"
     ),
     "lies": 'import sys; sys.stdin.readline(); print(\'["phi.png", "trajectories.png"]\')',
     "dies": "import os; os._exit(0)",
+    # The second of the two drawing processes fails: its error reaches the command.
+    "half": (
+        f"import sys; sys.path.insert(0, {str(Path(fp.__file__).parents[2])!r}); "
+        "from gvsearch.runs import _outputs, _figure_process; "
+        "real = _outputs.write_figures\n"
+        "def broken(result, folder, *, names, standard):\n"
+        "    if 'uncertainty.png' in names: raise ValueError('no ink')\n"
+        "    return real(result, folder, names=names, standard=standard)\n"
+        "_outputs.write_figures = broken; _figure_process.serve()"
+    ),
+}
+# What the command's warning says of each.
+WHY = {
+    "fails": "exited with status 3 (OSError: no fonts)",
+    "lies": "named figures it did not write",
+    "dies": "gave no list of the figures it drew",
+    "half": "the second drawing process failed: ValueError: no ink",
+    "no-interpreter": "could not start",
 }
 
 
@@ -111,8 +130,9 @@ def test_a_broken_helper_leaves_the_figures_to_this_process(
         monkeypatch.setattr(fp.sys, "executable", str(tmp_path / "no-python"))
     else:
         monkeypatch.setattr(fp, "_CHILD", BROKEN[how])
-    run(scenario, tmp_path / "out")
+    r = run(scenario, tmp_path / "out")
     assert_figures_as_reference(tmp_path / "out", reference)
+    assert "the figure helper failed" in r.output and WHY[how] in " ".join(r.output.split())
 
 
 def test_a_large_result_is_drawn_here(scenario, reference, tmp_path, monkeypatch):

@@ -163,7 +163,7 @@ def run(
     from ..runs._figure_process import drawing_in_background
 
     # Started first: the helper imports matplotlib while this process imports numba.
-    with drawing_in_background(figures is not False):
+    with drawing_in_background(figures is not False), _warnings_to_stderr():
         _run(scenario, out, quiet, overwrite, figures, checkpoint_every, resume, report_html)
 
 

@@ -11,7 +11,8 @@ The helper writes into a folder of its own inside the run's temporary folder, an
 figures are moved beside the other files only once all of them were drawn. Whatever
 goes wrong in the helper (it could not start, it died, it took too long) leaves the
 figures to the command's own process: the same files, drawn later, and a real error
-raised there if drawing fails.
+raised there if drawing fails. A helper that failed (not one handed a result that does
+not pickle) says how in a :class:`FigureHelperWarning`.
 """
 
 from __future__ import annotations
@@ -24,6 +25,8 @@ import shutil
 import signal
 import subprocess
 import sys
+import traceback
+import warnings
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -35,7 +38,12 @@ if TYPE_CHECKING:
 
     from ..results._result import SearchResult
 
-__all__ = ["FigureProcess", "drawing_in_background"]
+__all__ = ["FigureHelperWarning", "FigureProcess", "drawing_in_background"]
+
+
+class FigureHelperWarning(UserWarning):
+    """The figure helper failed, and the command draws the figures itself (slower)."""
+
 
 #: Seconds a helper may take to draw a run's figures before the command draws them.
 TIMEOUT = 600.0
@@ -74,8 +82,11 @@ class FigureProcess:
                 # keeps a checkpoint); the command stops the helper.
                 start_new_session=True,
             )
-        except OSError:
+        except OSError as exc:
             self._proc = None
+            self._failure: str | None = f"it could not start ({exc})"
+        else:
+            self._failure = None
 
     @contextlib.contextmanager
     def drawing(self, result: SearchResult, folder: str | os.PathLike[str]) -> Iterator[None]:
@@ -90,11 +101,12 @@ class FigureProcess:
         proc, self._proc = self._proc, None
         own = None
         names = None
+        failure = self._failure
         try:
             own = None if proc is None else _send(proc, result, folder)
             yield
             if proc is not None and own is not None:
-                names = _answer(proc, own)
+                names, failure = _answer(proc, own)
                 for n in names or ():
                     os.replace(own / n, folder / n)
         # Anything, Ctrl-C while waiting for the figures too: a helper left drawing
@@ -109,6 +121,12 @@ class FigureProcess:
         if names is None:
             from ._outputs import write_figures
 
+            if failure is not None:
+                warnings.warn(
+                    f"the figure helper failed: {failure}; drawing the figures in this process",
+                    FigureHelperWarning,
+                    stacklevel=3,
+                )
             write_figures(result, folder)
 
     def close(self) -> None:
@@ -170,22 +188,30 @@ def _send(proc: subprocess.Popen[bytes], result: SearchResult, folder: Path) -> 
     return own
 
 
-def _answer(proc: subprocess.Popen[bytes], own: Path) -> list[str] | None:
-    """The names the helper wrote into ``own``, or None where it failed."""
+def _answer(proc: subprocess.Popen[bytes], own: Path) -> tuple[list[str] | None, str | None]:
+    """The names the helper wrote into ``own``, or None and why it failed."""
     try:
         out, err = proc.communicate(timeout=TIMEOUT)
-    except (OSError, subprocess.TimeoutExpired):
+    except subprocess.TimeoutExpired:
         _stop(proc)
-        return None
+        return None, f"it took over {TIMEOUT:.0f} s"
+    except OSError as exc:
+        _stop(proc)
+        return None, str(exc)
+    text = err.decode(errors="replace")
     if proc.returncode != 0:
-        return None
+        # The last line of a traceback says what went wrong; the rest is the helper's.
+        last = text.strip().splitlines()[-1:] or ["no message"]
+        return None, f"it exited with status {proc.returncode} ({last[0]})"
     # matplotlib's warnings, as the command's own drawing would have shown them.
-    sys.stderr.write(err.decode(errors="replace"))
+    sys.stderr.write(text)
     try:
         names = json.loads(out)
     except ValueError:
-        return None
-    return names if all((own / n).is_file() for n in names) else None
+        return None, "it gave no list of the figures it drew"
+    if not all((own / n).is_file() for n in names):
+        return None, "it named figures it did not write"
+    return names, None
 
 
 _early: FigureProcess | None = None
@@ -273,12 +299,17 @@ def _draw(result: SearchResult, folder: Path, standard: NDArray[np.int32] | None
         return draw(FIGURES)
     read, write = os.pipe()
     pid = os.fork()
-    if pid == 0:  # the second process: its names down the pipe, then out
+    if pid == 0:  # the second process: its names, or its error, down the pipe, then out
         code = 1
         try:
             os.close(read)
             os.write(write, json.dumps(draw(second)).encode())
             code = 0
+        # os._exit below would drop the traceback, which the helper's stderr keeps.
+        except BaseException as exc:
+            traceback.print_exc()
+            with contextlib.suppress(OSError):
+                os.write(write, f"!{type(exc).__name__}: {exc}".encode())
         finally:
             sys.stderr.flush()
             os._exit(code)
@@ -287,7 +318,8 @@ def _draw(result: SearchResult, folder: Path, standard: NDArray[np.int32] | None
     with os.fdopen(read, "rb") as fh:
         theirs = fh.read()
     if os.waitpid(pid, 0)[1] != 0:
-        raise RuntimeError("the second drawing process failed")
+        why = theirs[1:].decode(errors="replace") if theirs[:1] == b"!" else "it died"
+        raise RuntimeError(f"the second drawing process failed: {why}")
     done = set(mine) | set(json.loads(theirs))
     return [n for n in FIGURES if n in done]
 
