@@ -3,13 +3,16 @@
 from typer.testing import CliRunner
 
 from gvsearch.bench import (
+    SPEED_CHANGE,
     TABLE_HEADER,
     BenchRow,
     Target,
+    calibration_ms,
     format_row,
     load_warning,
     machine,
     run_benchmarks,
+    speed_warning,
 )
 from gvsearch.cli import app
 
@@ -57,3 +60,28 @@ def test_a_busy_core_is_warned_about(monkeypatch):
     monkeypatch.setattr("os.getloadavg", lambda: (1.4, 1.2, 1.0))
     warning = load_warning()
     assert warning is not None and "load average 1.4 on 2 cores" in warning
+
+
+def test_a_change_of_the_machine_speed_during_a_bench_is_warned_about():
+    assert calibration_ms(repeat=2) > 0
+    assert speed_warning(20.0, 20.0 * (1 + SPEED_CHANGE * 0.9)) is None
+    assert speed_warning(20.0, 20.0 * (1 - SPEED_CHANGE * 0.9)) is None
+    slower = speed_warning(20.0, 30.0)
+    assert slower is not None and "20.0 ms before, 30.0 ms after, +50%" in slower
+    faster = speed_warning(30.0, 20.0)
+    assert faster is not None and "-33%" in faster
+
+
+def test_the_bench_command_prints_its_calibration_around_the_table(monkeypatch):
+    import gvsearch.bench._bench as bench
+
+    calibrations = iter([10.0, 14.0])
+    monkeypatch.setattr(bench, "calibration_ms", lambda: next(calibrations))
+    monkeypatch.setattr(bench, "run_benchmarks", lambda **kw: kw["report"]("| row |"))
+    r = CliRunner().invoke(app, ["bench", "--quick"])
+    assert r.exit_code == 0, r.output
+    lines = r.output.splitlines()
+    table = lines.index("| row |")
+    assert lines[table - 3] == "calibration (a fixed workload): 10.00 ms"
+    assert lines[table + 1] == "calibration after the table: 14.00 ms"
+    assert "speed changed during the bench" in r.output and "+40%" in r.output

@@ -126,6 +126,47 @@ def load_warning() -> str | None:
     )
 
 
+#: Relative change of :func:`calibration_ms` during a bench above which its timings are
+#: flagged: two idle runs minutes apart differ by up to 8 % here.
+SPEED_CHANGE = 0.15
+
+
+def calibration_ms(repeat: int = 7) -> float:
+    """The time of a fixed workload, the fastest of ``repeat``: how fast the machine runs
+    now, to set beside timings taken at other times or on other machines.
+
+    The workload is one exp and one sum over 2^20 doubles (numpy, one thread) and
+    2 x 10^5 turns of a Python loop: the floating-point, memory and interpreter work a
+    pass is made of. Shared virtual machines change speed by up to 1.8x within an hour
+    here, with no process of one's own running; divide two benches' times by their
+    calibrations to compare them.
+    """
+    x = np.linspace(-5.0, 5.0, 1 << 20)
+    out = np.empty_like(x)
+
+    def work() -> None:
+        np.exp(x, out=out)
+        out.sum()
+        total = 0
+        for i in range(200_000):
+            total += i
+
+    return 1e3 * min(_times(work, repeat, 0.0))
+
+
+def speed_warning(before_ms: float, after_ms: float) -> str | None:
+    """A warning when the calibration changed by more than :data:`SPEED_CHANGE` between
+    the start and the end of a bench (the machine's speed changed under it), else None."""
+    change = after_ms / before_ms - 1.0
+    if abs(change) <= SPEED_CHANGE:
+        return None
+    return (
+        f"WARNING: the machine's speed changed during the bench (calibration {before_ms:.1f} "
+        f"ms before, {after_ms:.1f} ms after, {change:+.0%}): timings taken at different "
+        "moments are not comparable; the ratios measured call by call still are"
+    )
+
+
 def _times(fn: Callable[[], object], repeat: int, warmup_s: float) -> list[float]:
     # Compile, then run for a while first: on shared virtual machines the first calls
     # after a pause are markedly slower than the steady state a simulation sees.

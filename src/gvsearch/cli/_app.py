@@ -728,8 +728,19 @@ def bench(
 ) -> None:
     """Time the partition kernel against its targets, the numpy reference and
     scikit-learn's Lloyd step (install the `bench` extra for it), and print a table of
-    medians, ratios and whether each target is met."""
-    from ..bench._bench import TABLE_HEADER, load_warning, machine, run_benchmarks
+    medians, ratios and whether each target is met.
+
+    The calibration printed before and after the table is the time of a fixed workload
+    (numpy and Python): divide two benches' times by their calibrations to compare them
+    across machines or hours; a warning says when it changed during the bench."""
+    from ..bench._bench import (
+        TABLE_HEADER,
+        calibration_ms,
+        load_warning,
+        machine,
+        run_benchmarks,
+        speed_warning,
+    )
     from ..scenarios._scenario import ScenarioError
 
     for key, value in machine().items():
@@ -737,11 +748,18 @@ def bench(
     warning = load_warning()
     if warning:
         typer.echo(warning, err=True)
+    before = calibration_ms()
+    typer.echo(f"calibration (a fixed workload): {before:.2f} ms")
     typer.echo(TABLE_HEADER)
     try:
         run_benchmarks(repeat=repeat, quick=quick, example=startup, report=typer.echo)
     except ScenarioError as exc:
         _fail(f"--startup {startup}:\n{exc}", code=2)
+    after = calibration_ms()
+    typer.echo(f"calibration after the table: {after:.2f} ms")
+    warning = speed_warning(before, after)
+    if warning:
+        typer.echo(warning, err=True)
 
 
 def _version(value: bool) -> None:
