@@ -275,3 +275,122 @@ print(len(kernel._sweep.signatures))
         [sys.executable, "-c", script], capture_output=True, text=True, check=True
     )
     assert out.stdout.split() == ["1"]
+
+
+def _parallel_setup(monkeypatch):
+    from gvsearch.core import config
+
+    monkeypatch.setattr(config, "BLOCK_2D", (1, 1))  # 49 blocks: chunks for 4 threads
+    rng = np.random.default_rng(2)
+    grid = gv.Grid.square(3.0, 200)
+    pos = random_positions(rng, grid, 5)
+    team = random_team(rng, 5, radius=False, quadratic=False)
+    return grid, pos, team, rng.random(grid.shape)
+
+
+def test_threads_with_their_own_thread_counts_pass_at_once(monkeypatch):
+    """numba's thread count is per thread: two callers at once, each with its own, share
+    the pass threads (a pool replaced for the other's size refused their work)."""
+    import threading
+
+    import numba
+
+    from gvsearch.core import config
+
+    grid, pos, team, phi = _parallel_setup(monkeypatch)
+    monkeypatch.setattr(config, "PARALLEL_MIN_CELLS", 1)
+    counts = threading.local()
+    monkeypatch.setattr(numba, "get_num_threads", lambda: getattr(counts, "n", 2))
+    ref = gv.voronoi_pass(grid, pos, team, phi, search=True, backend="numba")
+    errors = []
+
+    def caller(n):
+        counts.n = n
+        try:
+            for _ in range(60):
+                r = gv.voronoi_pass(grid, pos, team, phi, search=True, backend="numba")
+                assert np.array_equal(r.partition.labels, ref.partition.labels)
+        except BaseException as exc:
+            errors.append(exc)
+
+    threads = [threading.Thread(target=caller, args=(n,)) for n in (2, 4)]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join()
+    assert errors == []
+
+
+def test_ctrl_c_leaves_no_pass_thread_writing(monkeypatch):
+    """Ctrl-C while the caller waits for the other threads reaches it once they are done,
+    not while they still write the caller's arrays."""
+    import threading
+
+    from gvsearch.core import _numba_kernel as kernel
+
+    grid, pos, team, phi = _parallel_setup(monkeypatch)
+    finished = []
+
+    def sweep(c0, *args):
+        if c0 > 0:  # another thread's chunks: slow
+            time.sleep(0.6)
+            finished.append(c0)
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(kernel, "_sweep", sweep)
+    old = signal.signal(signal.SIGINT, interrupt)
+    timer = threading.Timer(0.15, os.kill, (os.getpid(), signal.SIGINT))
+    try:
+        timer.start()
+        with pytest.raises(KeyboardInterrupt):
+            _threaded_pass(monkeypatch, 2, grid, pos, team, phi)
+        done_then = len(finished)
+    finally:
+        timer.cancel()
+        signal.signal(signal.SIGINT, old)
+    assert done_then == 1
+
+
+def test_an_error_in_a_pass_thread_reaches_the_caller(monkeypatch):
+    from gvsearch.core import _numba_kernel as kernel
+
+    grid, pos, team, phi = _parallel_setup(monkeypatch)
+
+    def sweep(c0, *args):
+        if c0 > 0:
+            raise MemoryError(f"chunk {c0}")
+
+    monkeypatch.setattr(kernel, "_sweep", sweep)
+    with pytest.raises(MemoryError, match="chunk"):
+        _threaded_pass(monkeypatch, 3, grid, pos, team, phi)
+
+
+def test_a_thread_that_outlives_the_main_thread_still_passes():
+    """Python waits for a non-daemon thread at exit; its passes still run in parallel
+    (a ThreadPoolExecutor takes no work once the interpreter began to shut down)."""
+    script = """
+import threading
+import numpy as np
+import gvsearch as gv
+from gvsearch.core import config
+config.PARALLEL_MIN_CELLS = 1
+import numba
+numba.get_num_threads = lambda: 2
+grid = gv.Grid.square(3.0, 200)
+phi = np.random.default_rng(0).random(grid.shape)
+pos, team = [[0.5, 0.5], [2.0, 2.5]], [gv.GaussianSensor(0.8, 1.0)] * 2
+gv.voronoi_pass(grid, pos, team, phi, search=True)
+
+def later():
+    for _ in range(50):
+        gv.voronoi_pass(grid, pos, team, phi, search=True)
+    print("done", flush=True)
+
+threading.Thread(target=later).start()
+"""
+    out = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, timeout=120
+    )
+    assert (out.returncode, out.stdout.split()) == (0, ["done"]), out.stderr[-2000:]

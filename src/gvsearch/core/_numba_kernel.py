@@ -38,7 +38,10 @@ from __future__ import annotations
 
 import math
 import os
-from concurrent.futures import ThreadPoolExecutor
+import queue
+import threading
+from collections.abc import Callable, Iterable
+from concurrent.futures import Future
 from typing import Any
 
 import numba
@@ -795,27 +798,93 @@ def fused_pass(geom, team, fields, flags, n_chunks, n_threads):
         c0, c1 = t * n_chunks // n_threads, (t + 1) * n_chunks // n_threads
         _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h, part_ha)
 
-    others = [_pool(n_threads - 1).submit(run, t) for t in range(1, n_threads)]
+    others = _submit(run, range(1, n_threads))
     try:
         run(0)
     finally:
-        for f in others:
-            f.result()
+        # No exit before every thread is done, not even for Ctrl-C while waiting: the
+        # threads write the caller's labels, values and density.
+        _wait(others)
+    for f in others:
+        f.result()
     return part_s0.sum(axis=0), part_s1.sum(axis=0), part_h.sum(), part_ha.sum(axis=0)
 
 
-_POOL: tuple[int, int, ThreadPoolExecutor] | None = None
+class _Threads:
+    """Daemon threads for :func:`fused_pass`, kept between passes and shared by all its
+    callers; grown, never shrunk, to the most any pass asked for.
+
+    Not a ``ThreadPoolExecutor``: its threads take no more work once the main thread
+    has returned, and a pass in a thread still running then would fail.
+    """
+
+    def __init__(self) -> None:
+        self.pid = os.getpid()
+        self.tasks: queue.SimpleQueue = queue.SimpleQueue()
+        self.size = 0
+
+    def grow(self, size: int) -> None:
+        for _ in range(self.size, size):
+            name = f"gvsearch-pass-{self.size}"
+            threading.Thread(target=self._serve, name=name, daemon=True).start()
+            self.size += 1
+
+    def _serve(self) -> None:
+        while True:
+            fut, fn, arg = self.tasks.get()
+            try:
+                fut.set_result(fn(arg))
+            except BaseException as exc:  # raised by the caller's result()
+                fut.set_exception(exc)
+            del fut, fn, arg  # the pass's arrays go with its last reference
 
 
-def _pool(size):
-    """A pool of ``size`` threads for :func:`fused_pass`, kept between passes; a new one
-    after a fork (the parent's threads do not exist in the child) or a change of size."""
-    global _POOL
-    if _POOL is None or _POOL[:2] != (os.getpid(), size):
-        if _POOL is not None and _POOL[0] == os.getpid():
-            _POOL[2].shutdown(wait=False)
-        _POOL = (os.getpid(), size, ThreadPoolExecutor(size, thread_name_prefix="gvsearch"))
-    return _POOL[2]
+_THREADS: _Threads | None = None
+_THREADS_LOCK = threading.Lock()
+
+
+def _forked() -> None:
+    # The parent's threads do not exist in a forked child, and its lock may be held.
+    global _THREADS, _THREADS_LOCK
+    _THREADS, _THREADS_LOCK = None, threading.Lock()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forked)
+
+
+def _submit(fn: Callable[[int], None], args: Iterable[int]) -> list[Future[None]]:
+    """``fn(arg)`` for each of ``args`` on the pass threads; their futures."""
+    global _THREADS
+    todo = list(args)
+    if not todo:
+        return []
+    with _THREADS_LOCK:
+        if _THREADS is None or _THREADS.pid != os.getpid():
+            _THREADS = _Threads()
+        _THREADS.grow(len(todo))
+        threads = _THREADS
+    futures = []
+    for arg in todo:
+        fut: Future[None] = Future()
+        threads.tasks.put((fut, fn, arg))
+        futures.append(fut)
+    return futures
+
+
+def _wait(futures: list[Future[None]]) -> None:
+    """Wait for every future; an exception raised while waiting (KeyboardInterrupt) is
+    raised once all are done."""
+    pending: BaseException | None = None
+    for f in futures:
+        while True:
+            try:
+                f.exception()
+                break
+            except BaseException as exc:
+                pending = pending or exc
+    if pending is not None:
+        raise pending
 
 
 def fused_pass_serial(geom, team, fields, flags):
