@@ -308,3 +308,28 @@ def test_figures_drawn_later_are_replaced_by_overwrite(tmp_path):
     r = runner.invoke(app, ["run", str(scen), "--out", str(out), "-q", "--overwrite"])
     assert r.exit_code == 0, r.output
     assert (out / "trajectories.png").is_file() and (out / "notes.md").read_text() == "mine"
+
+
+def test_the_users_warning_filters_still_apply_on_the_command_line(monkeypatch, capsys):
+    """``gvsearch run`` and ``sweep`` print warnings as one line, and ``-W ignore`` or
+    ``PYTHONWARNINGS=error`` still silence them or make them errors."""
+    import sys
+    import warnings
+
+    from gvsearch.cli._app import _warnings_to_stderr
+
+    monkeypatch.setattr(sys, "warnoptions", ["ignore"])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # what -W ignore installs
+        with _warnings_to_stderr():
+            warnings.warn("hidden", UserWarning, stacklevel=1)
+    assert "hidden" not in capsys.readouterr().err
+    monkeypatch.setattr(sys, "warnoptions", ["error"])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with _warnings_to_stderr(), pytest.raises(UserWarning, match="raised"):
+            warnings.warn("raised", UserWarning, stacklevel=1)
+    monkeypatch.setattr(sys, "warnoptions", [])
+    with _warnings_to_stderr():
+        warnings.warn("shown", UserWarning, stacklevel=1)
+    assert "warning: shown" in capsys.readouterr().err

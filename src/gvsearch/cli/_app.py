@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import gc
 import shlex
+import sys
 import time
 import warnings
 from collections.abc import Iterator
@@ -47,9 +48,11 @@ def _fail(message: str, code: int = 1) -> NoReturn:
 
 @contextlib.contextmanager
 def _warnings_to_stderr() -> Iterator[None]:
-    """Our warnings as one line each on stderr, without a source location."""
+    """Our warnings as one line each on stderr, without a source location; the user's
+    own filters (``-W``, ``PYTHONWARNINGS``: ignore, error) still decide which show."""
     with warnings.catch_warnings():
-        warnings.simplefilter("always", UserWarning)
+        if not sys.warnoptions:
+            warnings.simplefilter("always", UserWarning)
         old = warnings.showwarning
         warnings.showwarning = lambda message, *args, **kwargs: err.print(
             f"[bold yellow]warning:[/] {message}", highlight=False, soft_wrap=True
