@@ -67,6 +67,8 @@ class Workspace:
 
     A pass run with a workspace returns arrays that the next pass overwrites; the
     density of a search alternates between two buffers so that input and output differ.
+    So one workspace serves one thread: passes that run at once in several threads
+    (each pass itself may use several) need a workspace each, or none.
     """
 
     def __init__(self, grid: Grid) -> None:
