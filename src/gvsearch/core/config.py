@@ -14,14 +14,16 @@ TILE_3D: tuple[int, int, int] = (8, 8, 16)
 BLOCK_2D: tuple[int, int] = (4, 4)
 BLOCK_3D: tuple[int, int, int] = (4, 4, 4)
 
-#: Independent partial sums per numba thread: a few per thread balance uneven blocks.
+#: Independent partial sums per thread of the pass: a few per thread balance uneven blocks.
 CHUNKS_PER_THREAD: int = 4
 
 #: Grids with fewer cells run the compiled kernel on the calling thread: below this,
-#: waking numba's threads costs more than they save (and far more on a busy machine).
+#: waking the pass's threads costs more than they save (and far more on a busy machine).
 PARALLEL_MIN_CELLS: int = 1 << 16
 
-#: Threads of the compiled kernel; None keeps numba's default (one per core).
+#: Threads of the compiled kernel's passes (and of numba's own parallel functions), set
+#: through ``numba.set_num_threads``; None keeps numba's setting (one per core, or
+#: ``NUMBA_NUM_THREADS``).
 NUM_THREADS: int | None = None
 
 #: Cells per chunk of the numpy reference: bounds its temporaries to a few MiB.
