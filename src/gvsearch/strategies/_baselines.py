@@ -24,6 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .._validate import check_number
+from ..core._moves import MoveScorer, can_score_moves
 from ..core._partition import evaluate, sight
 from ..core._sensors import Sensor
 from ..space._domain import Domain
@@ -531,7 +532,10 @@ class Greedy(_OwnHeading):
     uncertainty removed by a search there). Agents choose one after the other
     (coordinate ascent: agent i sees the choices of agents 0..i-1), each among the
     points within one step ``speed * dt`` of it, as the domain's ``move`` reaches
-    them. Each candidate costs one pass over the grid.
+    them. With the numba backend, Gaussian sensors and no occlusion, one pass of the
+    other agents and one sweep per batch of candidates score them all (equal to a pass
+    per candidate to about 1e-13 relative, which can only turn a near-tie); otherwise
+    each candidate costs one pass over the grid.
     """
 
     name: ClassVar[str] = "greedy"
@@ -580,11 +584,18 @@ class Greedy(_OwnHeading):
                 visible=sight_of(i, point),
             ).objective
 
+        batched = can_score_moves(sim.team, backend=sim.options.backend, occluded=seen is not None)
+        scorer = MoveScorer(sim.domain, sim.team, sim.phi) if batched else None
         for i in range(p0.shape[0]):
             reach = float(state["speed"][i]) * dt
             raw = np.concatenate([p0[i][None], p0[i] + reach * units])
             cands = sim.domain.move(np.repeat(p0[i][None], len(raw), axis=0), raw)
-            scores = [removal(i, c) for c in cands]
+            if scorer is not None:
+                # One pass of the others, then one sweep per batch of candidates.
+                scorer.prepare(team, i)
+                scores = list(scorer(cands))
+            else:
+                scores = [removal(i, c) for c in cands]
             k = int(np.argmax(scores))
             best, score = cands[k], scores[k]
             delta = reach * math.sin(math.pi / self.directions) if self.directions > 1 else reach
@@ -599,7 +610,7 @@ class Greedy(_OwnHeading):
                         if norm > reach:
                             trial = p0[i] + gap * (reach / norm)
                         trial = sim.domain.move(p0[i][None], trial[None])[0]
-                        s = removal(i, trial)
+                        s = removal(i, trial) if scorer is None else float(scorer(trial[None])[0])
                         if s > score:
                             best, score, improved = trial, s, True
                 if not improved:

@@ -1,0 +1,134 @@
+"""The compiled scores of one agent's candidate moves (see ``_moves.py``).
+
+For every cell the best of the other agents is known from one pass without the agent
+(its label and value); the agent at a candidate position wins the cell where its score
+beats that best, by the kernel's own rule, and its node function is then the cell's
+value. The scores and values are computed with the same floating-point expressions as
+``_numba_kernel._tile``, so every cell goes to the agent a whole pass would give it to.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+# As in _numba_kernel: below this log f the kernel takes exp(log f) itself instead of
+# the product of two split factors. Such a value is under 1e-304: it counts as 0 here.
+_SPLIT_MIN = -700.0
+
+
+@numba.njit(cache=True, nogil=True)
+def others_best(
+    ax, ay, az, phi, mask, has_mask, labels_o, value_o, pos, pa, pb, i, rho, bar, value, later
+):
+    """Per cell of the kernel's padded 3-D grid (axes ``ax, ay, az``), what agent ``i``
+    at any position competes with: the density (0 outside the mask), the score agent
+    ``i`` must exceed to take the cell (``bar``: -inf where no other agent reaches it)
+    and the value of the other agent that has it otherwise.
+
+    The kernel ranks agents in index order and keeps the first of equal scores, so
+    agent ``i`` also takes a cell from a later agent at an equal score: ``later`` is 1.0
+    in those cells, 0.0 elsewhere (a double, not a bool, so that the comparisons of
+    :func:`score_moves` stay one vector width).
+
+    ``labels_o`` and ``value_o`` are a pass of the team without agent ``i`` (which
+    numbers the others without it); ``pos`` of shape (n_agents, 3) holds every agent's
+    position (row ``i`` unused), ``pa, pb`` their Gaussian parameters (log k, alpha).
+    Writes four flat arrays over the grid's cells in C order: rho, bar, value, later.
+    """
+    nx, ny, nz = ax.size, ay.size, az.size
+    n = pos.shape[0]
+    phi1 = phi.reshape(phi.size)
+    mask1 = mask.reshape(mask.size)
+    labels1 = labels_o.reshape(labels_o.size)
+    value1 = value_o.reshape(value_o.size)
+    bs = np.empty(n)
+    for ix in range(nx):
+        for iy in range(ny):
+            for j in range(n):
+                ex = ax[ix] - pos[j, 0]
+                ey = ay[iy] - pos[j, 1]
+                bs[j] = ex * ex + ey * ey
+            lo = np.uint64((ix * ny + iy) * nz)
+            for iz in range(nz):
+                k = lo + np.uint64(iz)
+                inside = (not has_mask) or mask1[k] != 0
+                label = labels1[k]
+                rho[k] = phi1[k] if inside else 0.0
+                if label >= 0 and inside:
+                    j = label + (label >= i)  # the other agent's index in the team
+                    d = az[iz] - pos[j, 2]
+                    # The kernel's own expression for agent j's score (_sweep, _tile).
+                    bar[k] = pa[j] - pb[j] * (bs[j] + d * d)
+                    value[k] = value1[k]
+                    later[k] = 1.0 if i < j else 0.0
+                else:
+                    bar[k] = -math.inf
+                    value[k] = 0.0
+                    later[k] = 0.0
+
+
+@numba.njit(cache=True, nogil=True)
+def score_moves(ax, ay, az, rho, bar, value, later, a, b, reach, cand):
+    """Sum over cells of ``rho * f_best`` with the agent of Gaussian parameters ``a, b``
+    (log k, alpha) and squared range ``reach`` at each row of ``cand`` (shape
+    (n_candidates, 3)), against the bar of :func:`others_best` (flat arrays).
+    Returns float64 of shape (n_candidates,).
+
+    Row by row, every candidate in turn, so that a row of the four fields stays in the
+    first-level cache for all of them. As in the kernel's row loops: unsigned offsets
+    (numba's negative-index wraparound keeps a loop from vectorizing), every operand
+    loaded before a selection; and four running sums, in a fixed order, instead of one
+    long chain of dependent additions. A candidate's sum does not depend on the others
+    in the batch.
+    """
+    nx, ny, nz = ax.size, ay.size, az.size
+    m = cand.shape[0]
+    out = np.zeros(m)
+    # The in-row factor of the node function at every offset along the rows (the
+    # kernel's erow), and per row the rest (its c_eb): the kernel's split value.
+    dd = np.empty((m, nz))
+    er = np.empty((m, nz))
+    for c in range(m):
+        for iz in range(nz):
+            d = az[iz] - cand[c, 2]
+            dd[c, iz] = d * d
+            er[c, iz] = math.exp(-b * (d * d))
+    t = np.empty(nz + 4)
+    for q in range(nz + 4):
+        t[q] = 0.0  # the padding past nz stays 0: the sums below read it
+    for ix in range(nx):
+        for iy in range(ny):
+            lo = np.uint64((ix * ny + iy) * nz)
+            for c in range(m):
+                ex = ax[ix] - cand[c, 0]
+                ey = ay[iy] - cand[c, 1]
+                bs = ex * ex + ey * ey
+                eb = math.exp(a - b * bs)
+                ddc = dd[c]
+                erc = er[c]
+                for iz in range(nz):
+                    k = np.uint64(iz)
+                    r2 = bs + ddc[k]
+                    s = a - b * r2
+                    o, v, w, e, tie = (
+                        bar[lo + k],
+                        value[lo + k],
+                        rho[lo + k],
+                        erc[k],
+                        later[lo + k],
+                    )
+                    # Out of range (where the kernel's score is -inf) the agent wins nothing.
+                    win = (r2 <= reach) & ((s > o) | ((s == o) & (tie > 0.0)))
+                    mine = eb * e if s >= _SPLIT_MIN else 0.0
+                    t[k] = w * (mine if win else v)
+                s0 = s1 = s2 = s3 = 0.0
+                for q in range(0, nz, 4):
+                    s0 += t[q]
+                    s1 += t[q + 1]
+                    s2 += t[q + 2]
+                    s3 += t[q + 3]
+                out[c] += (s0 + s1) + (s2 + s3)
+    return out

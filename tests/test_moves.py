@@ -1,0 +1,123 @@
+"""One agent's candidate moves scored at once (core._moves) against a pass per candidate,
+and the greedy baseline that uses them."""
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import gvsearch as gv
+from conftest import random_positions, random_team
+from gvsearch.core._moves import MoveScorer, can_score_moves
+from gvsearch.core._partition import evaluate
+from gvsearch.core._team import Team
+from gvsearch.space._domain import as_domain
+from gvsearch.strategies import Greedy, _baselines
+from test_kernel_masks import CellMask, _with_holes
+
+
+def _objectives(domain, pos, team, phi, agent, candidates):
+    """The definition: one whole pass of the moved team per candidate."""
+    out = []
+    for c in candidates:
+        p = pos.copy()
+        p[agent] = c
+        out.append(evaluate(domain, p, team, phi, search=False, backend="numba").objective)
+    return np.array(out)
+
+
+def _domain(ndim, masked, rng):
+    if ndim == 2:
+        grid = gv.Grid([-3.0, 1.0], [7.0, 6.5], (int(rng.integers(30, 90)), 57))
+    else:
+        grid = gv.Grid([0.0, 0.0, -1.0], [6.0, 5.0, 4.0], (17, 13, int(rng.integers(8, 20))))
+    if not masked:
+        return as_domain(grid)
+    return CellMask(grid, _with_holes(grid, rng, 2))
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    ndim=st.sampled_from([2, 3]),
+    masked=st.booleans(),
+    radius=st.booleans(),
+    n=st.integers(1, 7),
+)
+def test_the_scores_are_the_objectives_of_a_pass_per_candidate(seed, ndim, masked, radius, n):
+    rng = np.random.default_rng(seed)
+    domain = _domain(ndim, masked, rng)
+    grid = domain.grid
+    sensors = random_team(rng, n, radius=radius)
+    team = Team(sensors)
+    pos = random_positions(rng, grid, n)
+    phi = domain.restrict("phi", rng.random(grid.shape))
+    scorer = MoveScorer(domain, team, phi)
+    # Two agents in turn with one scorer: nothing of the first one's stays behind.
+    for agent in rng.permutation(n)[:2]:
+        candidates = np.concatenate(
+            [
+                random_positions(rng, grid, 5),
+                pos[:1],  # on another agent
+                pos[agent] + rng.normal(scale=0.3, size=(3, ndim)),
+            ]
+        )
+        scorer.prepare(pos, int(agent))
+        np.testing.assert_allclose(
+            scorer(candidates),
+            _objectives(domain, pos, team, phi, int(agent), candidates),
+            rtol=1e-12,
+            atol=1e-300,
+        )
+
+
+def test_one_candidate_at_a_time_and_a_batch_agree():
+    rng = np.random.default_rng(3)
+    domain = _domain(2, True, rng)
+    team = Team(random_team(rng, 4, radius=True))
+    pos = random_positions(rng, domain.grid, 4)
+    phi = domain.restrict("phi", rng.random(domain.grid.shape))
+    scorer = MoveScorer(domain, team, phi)
+    with pytest.raises(RuntimeError, match="prepare"):
+        scorer(pos[:1])
+    scorer.prepare(pos, 2)
+    cands = random_positions(rng, domain.grid, 6)
+    batch = scorer(cands)
+    assert [scorer(c[None])[0] for c in cands] == list(batch)  # the same sums, per candidate
+    assert scorer(cands[0]).shape == (1,)
+
+
+@pytest.mark.parametrize(
+    "sensors, backend, occluded, ok",
+    [
+        ([gv.GaussianSensor(0.8, 0.5)] * 2, "numba", False, True),
+        ([gv.GaussianSensor(0.8, 0.5)] * 2, "numpy", False, False),
+        ([gv.GaussianSensor(0.8, 0.5)] * 2, "numba", True, False),
+        ([gv.GaussianSensor(0.8, 0.5), gv.QuadraticSensor()], "numba", False, False),
+        (
+            [gv.CustomSensor(lambda r2: np.exp(-r2), lambda r2: -np.exp(-r2))] * 2,
+            "numba",
+            False,
+            False,
+        ),
+    ],
+)
+def test_what_the_scorer_serves(sensors, backend, occluded, ok):
+    assert can_score_moves(Team(sensors), backend=backend, occluded=occluded) is ok
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_greedy_moves_as_with_a_pass_per_candidate(seed, monkeypatch):
+    """The batched scores pick the very moves a pass per candidate picks (their last-bit
+    differences could only turn a near-tie, which random scenes do not have)."""
+    rng = np.random.default_rng(seed)
+    grid = gv.Grid.square(8.0, 48)
+    team = random_team(rng, 3)
+    p0 = random_positions(rng, grid, 3)
+    phi = grid.uniform()
+    opts = gv.SimulationOptions(strategy=Greedy(speed=0.7), target=0.0, max_time=6)
+    batched = gv.Simulation(grid, p0, team, phi, options=opts).run()
+    monkeypatch.setattr(_baselines, "can_score_moves", lambda *a, **k: False)
+    per_pass = gv.Simulation(grid, p0, team, phi, options=opts).run()
+    assert np.array_equal(batched.positions, per_pass.positions)
+    np.testing.assert_allclose(batched.objective, per_pass.objective, rtol=1e-12)
