@@ -121,3 +121,24 @@ def test_greedy_moves_as_with_a_pass_per_candidate(seed, monkeypatch):
     per_pass = gv.Simulation(grid, p0, team, phi, options=opts).run()
     assert np.array_equal(batched.positions, per_pass.positions)
     np.testing.assert_allclose(batched.objective, per_pass.objective, rtol=1e-12)
+
+
+@pytest.mark.parametrize("density", [1.0, 1e300])
+def test_cells_scored_below_the_split_range_count(density):
+    """Below log f = -700 the kernel takes exp(log f) itself, down to the subnormals: a
+    sensor far narrower than a cell, which reaches no centre above that, still ranks its
+    moves (and with a density of 1e300 the values are far from negligible)."""
+    grid = gv.Grid([0.0, 0.0], [8.0, 8.0], (8, 8))  # centres at 0.5, 1.5, ...
+    domain = as_domain(grid)
+    team = Team([gv.GaussianSensor(0.5, 2900.0), gv.GaussianSensor(0.5, 2900.0)])
+    pos = np.array([[4.0, 4.0], [0.0, 8.0]])  # both between centres: nothing above -700
+    phi = np.full(grid.shape, density)
+    # log f at the nearest centres: -1450 (0 in any case), -726 (two), -711 and -740.
+    candidates = np.array([[4.0, 4.0], [4.0, 3.5], [3.995, 3.5], [3.857, 3.857]])
+    scorer = MoveScorer(domain, team, phi)
+    for agent in (0, 1):
+        scorer.prepare(pos, agent)
+        got = scorer(candidates)
+        want = _objectives(domain, pos, team, phi, agent, candidates)
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=0.0)
+        assert np.argmax(got) == np.argmax(want)

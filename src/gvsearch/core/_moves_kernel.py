@@ -15,8 +15,12 @@ import numba
 import numpy as np
 
 # As in _numba_kernel: below this log f the kernel takes exp(log f) itself instead of
-# the product of two split factors. Such a value is under 1e-304: it counts as 0 here.
+# the product of two split factors (whose in-row factor may underflow there). So does
+# score_moves, in the rows that reach below it: such a value is under 1e-304, but a
+# density of 1e300, or a sensor that reaches no cell centre above it, makes it count.
 _SPLIT_MIN = -700.0
+# exp of a log f below this is 0 (the smallest subnormal is about e^-744.4).
+_EXP_MIN = -760.0
 
 
 @numba.njit(cache=True, nogil=True)
@@ -91,11 +95,17 @@ def score_moves(ax, ay, az, rho, bar, value, later, a, b, reach, cand):
     # kernel's erow), and per row the rest (its c_eb): the kernel's split value.
     dd = np.empty((m, nz))
     er = np.empty((m, nz))
+    dd_lo = np.empty(m)  # per candidate, the least and the most of dd along a row
+    dd_hi = np.empty(m)
     for c in range(m):
+        dd_lo[c] = math.inf
+        dd_hi[c] = 0.0
         for iz in range(nz):
             d = az[iz] - cand[c, 2]
             dd[c, iz] = d * d
             er[c, iz] = math.exp(-b * (d * d))
+            dd_lo[c] = min(dd_lo[c], d * d)
+            dd_hi[c] = max(dd_hi[c], d * d)
     t = np.empty(nz + 4)
     for q in range(nz + 4):
         t[q] = 0.0  # the padding past nz stays 0: the sums below read it
@@ -124,6 +134,17 @@ def score_moves(ax, ay, az, rho, bar, value, later, a, b, reach, cand):
                     win = (r2 <= reach) & ((s > o) | ((s == o) & (tie > 0.0)))
                     mine = eb * e if s >= _SPLIT_MIN else 0.0
                     t[k] = w * (mine if win else v)
+                if a - b * (bs + dd_hi[c]) < _SPLIT_MIN and a - b * (bs + dd_lo[c]) > _EXP_MIN:
+                    # Some cells of the row score below _SPLIT_MIN with a value above 0:
+                    # exp(log f) there, as the kernel (a scalar loop, rare rows only).
+                    for iz in range(nz):
+                        k = np.uint64(iz)
+                        r2 = bs + ddc[k]
+                        s = a - b * r2
+                        if s < _SPLIT_MIN and r2 <= reach:
+                            o = bar[lo + k]
+                            if (s > o) | ((s == o) & (later[lo + k] > 0.0)):
+                                t[k] = rho[lo + k] * math.exp(s)
                 s0 = s1 = s2 = s3 = 0.0
                 for q in range(0, nz, 4):
                     s0 += t[q]
