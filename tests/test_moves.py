@@ -142,3 +142,17 @@ def test_cells_scored_below_the_split_range_count(density):
         want = _objectives(domain, pos, team, phi, agent, candidates)
         np.testing.assert_allclose(got, want, rtol=1e-12, atol=0.0)
         assert np.argmax(got) == np.argmax(want)
+
+
+@pytest.mark.parametrize("radius", [None, 1.0])
+def test_greedy_breaks_the_ties_of_a_symmetric_scene_as_a_pass_per_candidate(radius, monkeypatch):
+    """One agent at the centre of a square of uniform density: moves mirror each other,
+    their objectives tie but for rounding, which differs between the scorer and a pass."""
+    grid = gv.Grid.square(6.0, 60)
+    team = [gv.GaussianSensor(0.8, 2.0, radius=radius)]
+    p0 = np.array([[3.0, 3.0]])
+    opts = gv.SimulationOptions(strategy=Greedy(speed=0.5), target=0.0, max_time=6)
+    batched = gv.Simulation(grid, p0, team, grid.uniform(), options=opts).run()
+    monkeypatch.setattr(_baselines, "can_score_moves", lambda *a, **k: False)
+    per_pass = gv.Simulation(grid, p0, team, grid.uniform(), options=opts).run()
+    assert np.array_equal(batched.positions, per_pass.positions)

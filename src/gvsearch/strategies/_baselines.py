@@ -534,8 +534,10 @@ class Greedy(_OwnHeading):
     points within one step ``speed * dt`` of it, as the domain's ``move`` reaches
     them. With the numba backend, Gaussian sensors and no occlusion, one pass of the
     other agents and one sweep per batch of candidates score them all (equal to a pass
-    per candidate to about 1e-13 relative, which can only turn a near-tie); otherwise
-    each candidate costs one pass over the grid.
+    per candidate to about 1e-13 relative); scores that close to the one they are
+    ranked against, the ties of a symmetric scene, are taken again from a pass each, so
+    the moves are those of a pass per candidate. Otherwise each candidate costs one pass
+    over the grid.
     """
 
     name: ClassVar[str] = "greedy"
@@ -590,10 +592,23 @@ class Greedy(_OwnHeading):
             reach = float(state["speed"][i]) * dt
             raw = np.concatenate([p0[i][None], p0[i] + reach * units])
             cands = sim.domain.move(np.repeat(p0[i][None], len(raw), axis=0), raw)
+            # Whether ``score`` below is a pass's own objective, not the scorer's.
+            exact = scorer is None
             if scorer is not None:
                 # One pass of the others, then one sweep per batch of candidates.
                 scorer.prepare(team, i)
                 scores = list(scorer(cands))
+                top = max(scores)
+                near = [k for k, s in enumerate(scores) if _near(s, top)]
+                # Candidates the domain moved onto one point tie in both ways alike.
+                points = {tuple(cands[k]) for k in near}
+                if len(points) > 1:
+                    # A tie to rounding (a symmetric scene): a pass decides it, as it
+                    # does without the scorer (the others are below all of these).
+                    exact_at = {q: removal(i, np.array(q)) for q in points}
+                    for k in near:
+                        scores[k] = exact_at[tuple(cands[k])]
+                    exact = True
             else:
                 scores = [removal(i, c) for c in cands]
             k = int(np.argmax(scores))
@@ -610,14 +625,34 @@ class Greedy(_OwnHeading):
                         if norm > reach:
                             trial = p0[i] + gap * (reach / norm)
                         trial = sim.domain.move(p0[i][None], trial[None])[0]
-                        s = removal(i, trial) if scorer is None else float(scorer(trial[None])[0])
+                        if scorer is None:
+                            s, s_exact = removal(i, trial), True
+                        elif np.array_equal(trial, best):
+                            continue  # the domain moved it back: the same score, no move
+                        else:
+                            s, s_exact = float(scorer(trial[None])[0]), False
+                            if _near(s, score):
+                                # As above: a pass's objectives decide a near-tie.
+                                if not exact:
+                                    score, exact = removal(i, best), True
+                                s, s_exact = removal(i, trial), True
                         if s > score:
-                            best, score, improved = trial, s, True
+                            best, score, exact, improved = trial, s, s_exact, True
                 if not improved:
                     delta /= 2
             team[i] = best
             seen = sight_of(i, best)
         return (team - p0) / dt
+
+
+# How close (relative) two of MoveScorer's scores must be for a pass to rank them: far
+# above its differences from a pass's objectives (about 1e-13), far below any
+# difference a scene without symmetry has.
+_NEAR_TIE = 1e-9
+
+
+def _near(a: float, b: float) -> bool:
+    return abs(a - b) <= _NEAR_TIE * max(abs(a), abs(b))
 
 
 STRATEGIES.update(
