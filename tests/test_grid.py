@@ -36,6 +36,7 @@ def test_centres_follow_the_convention_in_3d():
         (([0, np.nan], [1, 1], (3, 3)), "finite"),
         (([0, 0], [1, 1], (2.5, 3)), "integers"),
         (([0, 0, 0], [1, 1, 1], (4096, 4096, 4096)), "GiB"),
+        (([0, 0], [8e103, 8e103], (4, 4)), r"diagonal 1.13e\+104 is over 1e\+104"),
     ],
 )
 def test_bad_grids_are_refused(args, match):
@@ -79,3 +80,21 @@ def test_memory_checks_respect_the_address_space_limit():
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
     assert "GiB of memory is available" in proc.stdout
+
+
+def test_no_sensor_exponent_overflows_across_the_largest_grid():
+    """alpha * r^2 stays finite for the largest alpha and any two points of the largest
+    grid: where it overflowed (a box 1e105 wide), the kernel gave cells to agents whose
+    score was -inf and the numpy reference left them unreached. At the limit both
+    backends agree."""
+    from gvsearch.core._sensors import MAX_ALPHA
+    from gvsearch.space._grid import MAX_DIAGONAL
+
+    assert np.isfinite(MAX_ALPHA * MAX_DIAGONAL**2)
+    side = MAX_DIAGONAL / 2**0.5 * (1 - 1e-12)
+    g = gv.Grid.square(side, 64)
+    team = [gv.GaussianSensor(0.8, MAX_ALPHA), gv.GaussianSensor(0.5, MAX_ALPHA / 10)]
+    pos = np.array([[side / 1e4, side / 1e4], [0.9 * side, 0.9 * side]])
+    a = gv.partition(g, pos, team, backend="numba")
+    b = gv.partition(g, pos, team, backend="numpy")
+    assert np.array_equal(a.labels, b.labels)

@@ -14,6 +14,11 @@ __all__ = ["Grid"]
 # Largest grid the library will allocate fields for: a float64 field of this many
 # cells is 16 GiB, already most of a workstation's memory.
 MAX_CELLS = 2**31
+# Largest distance across a grid: a Gaussian sensor's exponent alpha * r^2, with alpha up
+# to core._sensors.MAX_ALPHA (1e100), stays finite for any two points of the box. Beyond
+# it the exponent overflows to -inf, where the kernel's paths and the numpy reference
+# disagree on whether a cell is reached at all.
+MAX_DIAGONAL = 1e104
 # What a simulation keeps per cell: density, two search buffers, winning value (float64)
 # and label (int32), plus temporaries.
 SIMULATION_BYTES_PER_CELL = 48
@@ -71,7 +76,8 @@ def _check_extent(
     lo: NDArray[np.float64], hi: NDArray[np.float64], shape: tuple[int, ...]
 ) -> None:
     """Refuse a box whose volume, squared diagonal or cell volume a float64 cannot hold:
-    means, distances and integrals over it would be inf, NaN or zero."""
+    means, distances and integrals over it would be inf, NaN or zero; or whose diagonal
+    exceeds :data:`MAX_DIAGONAL`."""
     with np.errstate(over="ignore", under="ignore"):
         side = hi - lo
         volume = float(np.prod(side))
@@ -81,6 +87,12 @@ def _check_extent(
         raise ValueError(
             f"the box from {lo.tolist()} to {hi.tolist()} is too large: its volume or "
             "squared diagonal overflows a float64"
+        )
+    if diagonal2 > MAX_DIAGONAL**2:
+        raise ValueError(
+            f"the box from {lo.tolist()} to {hi.tolist()} is too large: its diagonal "
+            f"{diagonal2**0.5:.3g} is over {MAX_DIAGONAL:g}, where a sensor's exponent "
+            "alpha * r^2 overflows"
         )
     if cell < np.finfo(np.float64).tiny:
         raise ValueError(
