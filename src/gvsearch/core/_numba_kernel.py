@@ -819,7 +819,6 @@ class _Threads:
     """
 
     def __init__(self) -> None:
-        self.pid = os.getpid()
         self.tasks: queue.SimpleQueue = queue.SimpleQueue()
         self.size = 0
 
@@ -860,7 +859,7 @@ def _submit(fn: Callable[[int], None], args: Iterable[int]) -> list[Future[None]
     if not todo:
         return []
     with _THREADS_LOCK:
-        if _THREADS is None or _THREADS.pid != os.getpid():
+        if _THREADS is None:
             _THREADS = _Threads()
         _THREADS.grow(len(todo))
         threads = _THREADS
@@ -888,7 +887,7 @@ def _wait(futures: list[Future[None]]) -> None:
 
 
 def fused_pass_serial(geom, team, fields, flags):
-    """:func:`fused_pass` on the calling thread: for small grids, where waking numba's
+    """:func:`fused_pass` on the calling thread: for small grids, where waking the pass
     threads costs more than the sweep itself.
 
     Plain Python around the compiled sweep, on purpose: a compiled function links in the
