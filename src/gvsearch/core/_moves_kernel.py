@@ -14,11 +14,12 @@ import math
 import numba
 import numpy as np
 
-# As in _numba_kernel: below this log f the kernel takes exp(log f) itself instead of
-# the product of two split factors (whose in-row factor may underflow there). So does
-# score_moves, in the rows that reach below it: such a value is under 1e-304, but a
-# density of 1e300, or a sensor that reaches no cell centre above it, makes it count.
-_SPLIT_MIN = -700.0
+# Below _SPLIT_MIN the kernel takes exp(log f) itself instead of the product of two
+# split factors (whose in-row factor may underflow there). So does score_moves, in the
+# rows that reach below it: such a value is under 1e-304, but a density of 1e300, or a
+# sensor that reaches no cell centre above it, makes it count.
+from ._numba_kernel import _SPLIT_MIN
+
 # exp of a log f below this is 0 (the smallest subnormal is about e^-744.4).
 _EXP_MIN = -760.0
 
