@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 
 from ..space._domain import Domain
 from ._backends import _numba_importable
+from ._numba_backend import _FLAT, _padded, _read_only
 from ._partition import evaluate
 from ._sensors import KIND_GAUSSIAN
 from ._team import OUTSIDE, UNREACHED, Team, Workspace
@@ -61,13 +62,13 @@ class MoveScorer:
         self._shape3 = (1,) * (3 - d) + grid.shape
         mask = domain.mask
         self._mask = (
-            _fixed(np.zeros((1, 1, 1), np.uint8))
+            _read_only(np.zeros(1, np.uint8), (1, 1, 1))
             if mask is None
-            else _fixed(mask.view(np.uint8).reshape(self._shape3))
+            else _read_only(mask.view(np.uint8), self._shape3)
         )
         # Read-only views whatever the caller's arrays are: one compilation for all.
-        self._axes = tuple(_fixed(a) for a in [np.zeros(1)] * (3 - d) + list(grid.axes))
-        self._phi3 = _fixed(np.asarray(phi, dtype=np.float64).reshape(self._shape3))
+        self._axes = (*(_FLAT,) * (3 - d), *(_read_only(a, a.shape) for a in grid.axes))
+        self._phi3 = _read_only(np.asarray(phi, dtype=np.float64), self._shape3)
         n = grid.n_cells
         self._fields = (np.empty(n), np.empty(n), np.empty(n), np.empty(n))
         self._workspace = Workspace(grid)
@@ -103,9 +104,9 @@ class MoveScorer:
             self._phi3,
             self._mask,
             domain.mask is not None,
-            _fixed(labels.reshape(self._shape3)),
-            _fixed(value.reshape(self._shape3)),
-            _fixed(_padded(positions)),
+            _read_only(labels, self._shape3),
+            _read_only(value, self._shape3),
+            _read_only(_padded(positions), (len(positions), 3)),
             pa,
             pb,
             agent,
@@ -117,22 +118,10 @@ class MoveScorer:
         """The objective for each row of ``candidates`` (shape (n_candidates, n_dims))."""
         if self._sensor is None:
             raise RuntimeError("call prepare(positions, agent) before scoring moves")
-        cand = _fixed(_padded(np.atleast_2d(np.asarray(candidates, dtype=np.float64))))
+        cand = _padded(np.atleast_2d(np.asarray(candidates, dtype=np.float64)))
+        cand = _read_only(cand, cand.shape)
         out = _kernel().score_moves(*self._axes, *self._fields, *self._sensor, cand)
         return np.asarray(out * self._volume, dtype=np.float64)
-
-
-def _padded(points: NDArray[np.float64]) -> NDArray[np.float64]:
-    # The kernel's grid is 3-D: a 2-D point gets the coordinate 0 of the unit axis in front.
-    out = np.zeros((points.shape[0], 3))
-    out[:, 3 - points.shape[1] :] = points
-    return out
-
-
-def _fixed(a: NDArray) -> NDArray:
-    view = np.ascontiguousarray(a).view()
-    view.flags.writeable = False
-    return view
 
 
 @lru_cache(maxsize=1)

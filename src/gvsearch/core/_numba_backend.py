@@ -27,6 +27,13 @@ def _read_only(a: NDArray, shape: tuple[int, ...]) -> NDArray:
     return view
 
 
+def _padded(points: NDArray[np.float64]) -> NDArray[np.float64]:
+    # The kernel's grid is 3-D: a 2-D point gets the coordinate 0 of the unit axis in front.
+    out = np.zeros((points.shape[0], 3))
+    out[:, 3 - points.shape[1] :] = points
+    return out
+
+
 _NO_OUTPUT = np.zeros((1, 1, 1))  # never written: the kernel writes it only when searching
 _FLAT = _read_only(np.zeros(1), (1,))
 
@@ -113,9 +120,8 @@ def numba_pass(
     if entry is None or entry[0] is not grid or entry[1] != tunables:
         entry = ws.prepared["numba"] = (grid, tunables, _geometry(grid, ws))
     g = entry[2]
-    n, d = pos.shape
-    pos3 = np.zeros((n, 3))
-    pos3[:, 3 - d :] = pos
+    d = pos.shape[1]
+    pos3 = _padded(pos)
     assert team.compiled is not None  # the registry sends only compiled teams here
     has_phi = phi is not None
     searching = do_search and has_phi
