@@ -87,6 +87,21 @@ def test_masked_backends_agree(ndim, kind, search, radius):
             assert np.all(a.phi[~mask] == 0.0)
 
 
+def test_a_row_spans_no_tile_outside_the_mask():
+    # Rows of 96 cells, three tiles of 32: the middle third is outside, so each row's
+    # segments in the first and last tile, with the one agent as their candidate, stay two.
+    grid = gv.Grid([0.0, 0.0], [4.0, 6.0], (40, 96))
+    mask = np.ones(grid.shape, dtype=bool)
+    mask[:, 32:64] = False
+    domain = CellMask(grid, mask)
+    pos = np.array([[2.0, 1.0]])
+    phi = domain.restrict("phi", np.random.default_rng(6).random(grid.shape))
+    for team in ([gv.GaussianSensor(0.9, 0.5)], [gv.QuadraticSensor()]):
+        a = gv.voronoi_pass(domain, pos, team, phi, backend="numba")
+        b = gv.voronoi_pass(domain, pos, team, phi, backend="numpy")
+        assert_same_pass(a, b)
+
+
 def test_masked_partition_without_density_agrees():
     rng = np.random.default_rng(3)
     grid = _grid(2)

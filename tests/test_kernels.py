@@ -87,6 +87,29 @@ def test_underflow_far_from_every_sensor_is_ranked_in_log_space():
         assert part.labels[10, 10] == 0 and part.labels[40, 40] == 1
 
 
+@pytest.mark.parametrize("search", [False, True], ids=["deploy", "search"])
+def test_a_row_spans_its_tiles_only_where_the_value_is_computed_alike(search):
+    # One narrow sensor: along each row (y) the value is the product of two split
+    # factors in the first tiles of 32 cells and exp(log f) itself in the farther ones,
+    # where it falls below e^-700 and becomes subnormal. The rows' segments of one
+    # candidate join across tiles, but only across tiles that compute it alike.
+    grid = gv.Grid([0.0, 0.0], [0.64, 1.28], (64, 128))
+    team = [gv.GaussianSensor(0.9, 1000.0)]
+    pos = np.array([[0.3, 0.05]])
+    phi = np.random.default_rng(5).random(grid.shape)
+    a = gv.voronoi_pass(grid, pos, team, phi, search=search, backend="numba")
+    b = gv.voronoi_pass(grid, pos, team, phi, search=search, backend="numpy")
+    assert np.array_equal(a.partition.labels, b.partition.labels)
+    # exp(log k - alpha r^2) and k exp(-alpha r^2) differ by a few units of the last
+    # place of a subnormal number (4.9e-324 each), the reference's own rounding.
+    tiny = np.finfo(float).tiny
+    assert ((b.partition.value > 0) & (b.partition.value < tiny)).any()  # the case
+    np.testing.assert_allclose(a.partition.value, b.partition.value, rtol=1e-12, atol=1e-322)
+    np.testing.assert_allclose(a.centroids, b.centroids, rtol=1e-9)
+    np.testing.assert_allclose(a.mass, b.mass, rtol=1e-9)
+    np.testing.assert_allclose(a.phi, b.phi, rtol=1e-12)
+
+
 def test_custom_sensor_uses_the_reference():
     grid = gv.Grid.square(10.0, 40)
     s = gv.CustomSensor(lambda r2: 0.9 / (1 + r2), lambda r2: -0.9 / (1 + r2) ** 2)

@@ -74,7 +74,8 @@ def _geometry(grid: Grid, ws: Workspace) -> _Geometry:
     shape3 = pad + grid.shape
     tile = _sizes(pad + (config.TILE_2D if d == 2 else config.TILE_3D))
     block = _sizes(pad + (config.BLOCK_2D if d == 2 else config.BLOCK_3D))
-    no_phi, no_mask = _stand_ins(int(tile[2]))
+    # A row of the kernel spans up to a block along the contiguous axis.
+    no_phi, no_mask = _stand_ins(int(tile[2] * block[2]))
     return _Geometry(
         shape3=shape3,
         geom=(*(_FLAT,) * (3 - d), *grid.axes, tile, block),

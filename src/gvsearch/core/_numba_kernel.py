@@ -517,7 +517,9 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
 
     Per block, the candidates of each tile and, in a tile with several, of each row
     (a row with a single one takes the fast path), with their distances along the
-    row's fixed axes; then one call of :func:`_tile` labels the block's rows.
+    row's fixed axes; then one call of :func:`_tile` labels the block's rows. A row's
+    segment of one candidate grows into the next tile along the rows while it keeps
+    that candidate: most rows of a few agents are then one loop per block, not per tile.
     """
     ax, ay, az, tile, block = geom
     pos, kind, pa, pb, r2max = team
@@ -553,6 +555,8 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
     seg_z0 = np.empty(max_seg, dtype=np.int64)
     seg_n = np.empty(max_seg, dtype=np.int64)
     seg_first = np.empty(max_seg, dtype=np.int64)
+    # The segment each row of a tile column (x0, y0) ended in so far, -1 for none.
+    row_seg = np.empty(tile[0] * tile[1], dtype=np.int64)
     count = np.empty(max_seg, dtype=np.int64)
     qx = np.empty(max_seg)
     qy = np.empty(max_seg)
@@ -566,11 +570,12 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
     erow = np.empty((n_agents, bz))
     # The block whose tiles erow[j, zt-th tile's cells] was computed for, per agent.
     erow_block = np.empty((n_agents, block[2]), dtype=np.int64)
+    # Rows of several candidates are a tile long; rows of one may span the block.
     best = np.empty((2, n_row))
     slot = np.empty((2, n_row), dtype=np.int64)
     fval = np.empty((2, n_row))
     w = np.empty(n_row)
-    fe = np.empty(n_row)
+    fe = np.empty(bz)
     # Set by loops, not made by np.arange, np.zeros or np.full: each of those is one
     # more numba overload to compile on a machine's first run (about 1 s together).
     for j in range(n_agents):
@@ -580,13 +585,15 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
             erow_block[j, t] = -1
     for z in range(n_row):
         w[z] = 0.0
+    for z in range(bz):
         fe[z] = 0.0
     # The row loops read phi and the mask and write phi_out unconditionally: without
-    # them they use the adapter's stand-ins (at least a row long) and a sink of their own.
+    # them they use the adapter's stand-ins and a sink of their own, each at least as
+    # long as a block along the rows (the longest segment of a row).
     phi1 = phi.reshape(phi.size)
     labels1 = labels.reshape(labels.size)
     value1 = value.reshape(value.size)
-    out1 = phi_out.reshape(phi_out.size) if do_search else np.empty(n_row)
+    out1 = phi_out.reshape(phi_out.size) if do_search else np.empty(bz)
     mask1 = mask.reshape(mask.size)
     # The negative labels typed int64, not literals: one compilation of _fill for both.
     outside, unreached = np.int64(OUTSIDE), np.int64(UNREACHED)
@@ -618,6 +625,8 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
             x1 = min(x0 + tile[0], bx1)
             for y0 in range(by0, by1, tile[1]):
                 y1 = min(y0 + tile[1], by1)
+                for t in range((x1 - x0) * (y1 - y0)):
+                    row_seg[t] = -1
                 for z0 in range(bz0, bz1, tile[2]):
                     z1 = min(z0 + tile[2], bz1)
                     check_mask = False
@@ -704,7 +713,25 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
                                 ridx[0] = tidx[0]
                             if nr == 0:
                                 ridx[0] = 0  # the entry of a row without candidates
-                            seg_lo[n_seg] = (ix * ny + iy) * nz + z0
+                            start = (ix * ny + iy) * nz + z0
+                            rt = (ix - x0) * (y1 - y0) + iy - y0
+                            s = row_seg[rt]
+                            if (
+                                nr == 1
+                                and s >= 0
+                                and count[s] == 1
+                                and seg_lo[s] + seg_n[s] == start
+                                and c_agent[seg_first[s]] == ridx[0]
+                                and c_mode[seg_first[s]] == mode[ridx[0]]
+                            ):
+                                # The row's segment in the tile before ends where this
+                                # one starts, with the same single candidate in the same
+                                # mode (so with the same distance along the fixed axes and
+                                # split factor): it grows, and _tile runs one loop less.
+                                seg_n[s] += z1 - z0
+                                continue
+                            row_seg[rt] = n_seg
+                            seg_lo[n_seg] = start
                             seg_z0[n_seg] = z0
                             seg_n[n_seg] = z1 - z0
                             seg_first[n_seg] = used
