@@ -4,9 +4,13 @@ import warnings
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
 
 import gvsearch as gv
 from conftest import bump
+from gvsearch.strategies._control import cap_speed
 
 PAPER_ALPHAS = (0.6, 0.08, 0.05, 0.2)
 
@@ -24,6 +28,19 @@ def test_saturated_never_exceeds_each_agents_max_speed(rng):
     # Direction is always toward the centroid.
     cos = np.sum(u * (c - p), axis=1) / (speed * np.linalg.norm(c - p, axis=1))
     np.testing.assert_allclose(cos, 1.0)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    u=hnp.arrays(np.float64, st.tuples(st.integers(1, 6), st.integers(2, 3)),
+                 elements=st.floats(-1e3, 1e3)),
+    vmax=st.floats(1e-6, 1e3),
+)  # fmt: skip
+def test_cap_speed_is_the_norm_formula_bit_for_bit(u, vmax):
+    limit = np.full(u.shape[0], vmax)
+    speed = np.linalg.norm(u, axis=1)
+    scale = np.where(speed > limit, limit / np.where(speed > 0, speed, 1.0), 1.0)
+    assert np.array_equal(cap_speed(u, limit), u * scale[:, None])
 
 
 def test_constant_speed_is_exact_far_away_and_slows_near():

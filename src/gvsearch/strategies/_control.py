@@ -37,9 +37,15 @@ def _broadcast(name: str, value: float | tuple[float, ...], n: int) -> NDArray[n
 
 
 def cap_speed(u: NDArray[np.float64], vmax: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Velocities ``u`` (n_agents, n_dims) scaled down to norm ``vmax`` where longer."""
-    speed = np.linalg.norm(u, axis=1)
-    scale = np.where(speed > vmax, vmax / np.where(speed > 0, speed, 1.0), 1.0)
+    """Velocities ``u`` (n_agents, n_dims) scaled down to norm ``vmax`` where longer
+    (``u`` itself where none is)."""
+    # np.linalg.norm's own expression, without its Python layer (a few microseconds of
+    # every step of a learning environment).
+    speed = np.sqrt((u * u).sum(axis=1))
+    over = speed > vmax
+    if not over.any():
+        return u
+    scale = np.where(over, vmax / np.where(speed > 0, speed, 1.0), 1.0)
     return u * scale[:, None]
 
 

@@ -359,7 +359,8 @@ class Simulation:
         return float(self.phi.sum()) * self.grid.cell_volume / self.domain.volume
 
     def _reached(self) -> bool:
-        return self._mean() <= self.options.target
+        # Called right after _record: its mean is this instant's (one sum of phi a step).
+        return self.records["mean_uncertainty"][-1] <= self.options.target
 
     def _record(self, *, searched: bool, before: PassResult) -> None:
         rec = self.records
@@ -403,7 +404,7 @@ class Simulation:
             ) from None
         if u.shape != self.pos.shape:
             raise ValueError(f"velocities must have shape {self.pos.shape}, got {u.shape}")
-        if not np.all(np.isfinite(u)):
+        if not np.isfinite(u).all():
             raise ValueError("velocities must be finite")
         vmax = self.control.speed_limit(self.pos.shape[0])
         if vmax is not None:
