@@ -369,3 +369,112 @@ def test_a_process_that_has_run_before_draws_its_run_itself(
     monkeypatch.setattr(fp, "FigureProcess", None)  # would raise if constructed
     run(scenario, tmp_path / "out")
     assert_figures_as_reference(tmp_path / "out", reference)
+
+
+# ------------------------------------------------- several runs' figures drawn aside
+
+
+def _compare(scenario, out, **kw):
+    from gvsearch.studies._compare import compare
+
+    return compare(scenario, out, strategies=["hcds", "lawnmower"], speed=0.5, horizon=20, **kw)
+
+
+def _files(folder):
+    return {str(p.relative_to(folder)): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
+
+
+@pytest.fixture
+def forks(monkeypatch):
+    """The pids of the copies this process forked during the test."""
+    pids = []
+    real = os.fork
+
+    def fork():
+        pid = real()
+        if pid:
+            pids.append(pid)
+        return pid
+
+    monkeypatch.setattr(fp.os, "fork", fork)
+    return pids
+
+
+@pytest.fixture
+def staged(monkeypatch):
+    """The staging folders the test's FiguresAside made."""
+    made = []
+    real = fp.tempfile.mkdtemp
+
+    def mkdtemp(**kw):
+        path = real(**kw)
+        if kw.get("prefix") == "gvsearch-figures-":
+            made.append(Path(path))
+        return path
+
+    monkeypatch.setattr(fp.tempfile, "mkdtemp", mkdtemp)
+    return made
+
+
+def _in_copies_only(monkeypatch, action):
+    """write_figures that runs ``action()`` first in a forked copy of this process."""
+    from gvsearch.runs import _outputs
+
+    parent, real = os.getpid(), _outputs.write_figures
+
+    def write(*args, **kw):
+        if os.getpid() != parent:
+            action()
+        return real(*args, **kw)
+
+    monkeypatch.setattr(_outputs, "write_figures", write)
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="copies are forked on Linux only")
+def test_compare_draws_aside_the_same_files(scenario, tmp_path, monkeypatch, forks, staged):
+    monkeypatch.setenv(fp.ENV, "0")
+    _compare(scenario, tmp_path / "here")
+    assert forks == []
+    monkeypatch.delenv(fp.ENV)
+    _compare(scenario, tmp_path / "aside")
+    assert len(forks) == 2 and not [p for p in forks if _alive(p)]
+    assert _files(tmp_path / "aside") == _files(tmp_path / "here")
+    assert len(staged) == 1 and not staged[0].exists()
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="copies are forked on Linux only")
+def test_a_failed_copy_leaves_its_figures_to_this_process(
+    scenario, tmp_path, monkeypatch, forks, staged
+):
+    monkeypatch.setenv(fp.ENV, "0")
+    _compare(scenario, tmp_path / "here")
+    monkeypatch.delenv(fp.ENV)
+
+    def fail():
+        raise RuntimeError("no fonts")
+
+    _in_copies_only(monkeypatch, fail)
+    with pytest.warns(fp.FigureHelperWarning, match="RuntimeError: no fonts") as caught:
+        _compare(scenario, tmp_path / "aside")
+    assert len(caught) == 2 and len(forks) == 2
+    assert _files(tmp_path / "aside") == _files(tmp_path / "here")
+    assert not staged[0].exists()
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="copies are forked on Linux only")
+def test_an_interrupted_compare_leaves_no_copy_drawing(
+    scenario, tmp_path, monkeypatch, forks, staged
+):
+    # Ctrl-C once the second strategy has run: the first one's copy is still drawing.
+    _in_copies_only(monkeypatch, lambda: time.sleep(60))
+
+    def progress(line):
+        if line.startswith("lawnmower"):
+            raise KeyboardInterrupt
+
+    t0 = time.monotonic()
+    with pytest.raises(KeyboardInterrupt):
+        _compare(scenario, tmp_path / "cmp", progress=progress)
+    assert time.monotonic() - t0 < 30  # the copies were not waited for
+    assert len(forks) == 2 and not [p for p in forks if _alive(p)]
+    assert not staged[0].exists() and list(tmp_path.iterdir()) == []

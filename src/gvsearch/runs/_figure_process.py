@@ -13,6 +13,12 @@ goes wrong in the helper (it could not start, it died, it took too long) leaves 
 figures to the command's own process: the same files, drawn later, and a real error
 raised there if drawing fails. A helper that failed (not one handed a result that does
 not pickle) says how in a :class:`FigureHelperWarning`.
+
+A command that simulates several runs one after the other (``gvsearch compare``)
+draws each run's figures in a forked copy of itself instead (:class:`FiguresAside`,
+Linux), started as soon as that run is done: no interpreter to start and nothing to
+pickle, and the copies draw on the second core while the command simulates the next
+run on the first.
 """
 
 from __future__ import annotations
@@ -21,10 +27,12 @@ import contextlib
 import json
 import os
 import pickle
+import select
 import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import traceback
 import warnings
 from collections.abc import Iterator, Sequence
@@ -38,7 +46,7 @@ if TYPE_CHECKING:
 
     from ..results._result import SearchResult
 
-__all__ = ["FigureHelperWarning", "FigureProcess", "drawing_in_background"]
+__all__ = ["FigureHelperWarning", "FigureProcess", "FiguresAside", "drawing_in_background"]
 
 
 class FigureHelperWarning(UserWarning):
@@ -134,6 +142,136 @@ class FigureProcess:
         proc, self._proc = self._proc, None
         if proc is not None:
             _stop(proc)
+
+
+class FiguresAside:
+    """Several runs' figures, each drawn by a forked copy of this process as soon as
+    its run is done, while this process goes on with the next run (the second core
+    would stand idle: a pass on a small grid runs on one thread).
+
+    For commands that simulate runs one after the other (``gvsearch compare``). Hand
+    each result to :meth:`submit` when its run is done, and set :meth:`drawer` as the
+    :data:`~gvsearch.runs._outputs.FIGURE_DRAWER` of the :func:`write_run` calls: it
+    moves the figures drawn aside into each run folder, or draws them itself where no
+    copy drew them (one failed, with a :class:`FigureHelperWarning`; this process
+    cannot fork, off Linux; ``GVSEARCH_FIGURE_PROCESS=0``). Used as a context manager:
+    at its exit, by an error or Ctrl-C too, no copy is left drawing and the figures
+    not collected are removed.
+    """
+
+    def __init__(self) -> None:
+        self.enabled = sys.platform == "linux" and not _switched_off()
+        self._staging: Path | None = None
+        # id(result) -> (the copy's pid, the pipe it answers on, its folder); then the
+        # folders whose figures are drawn.
+        self._drawing: dict[int, tuple[int, int, Path]] = {}
+        self._drawn: dict[int, Path] = {}
+
+    def __enter__(self) -> FiguresAside:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for pid, fd, _ in self._drawing.values():
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+            os.close(fd)
+            os.waitpid(pid, 0)
+        self._drawing.clear()
+        self._drawn.clear()
+        if self._staging is not None:
+            shutil.rmtree(self._staging, ignore_errors=True)
+            self._staging = None
+
+    def submit(self, result: SearchResult) -> None:
+        """Start drawing ``result``'s figures in a copy of this process."""
+        if not self.enabled or id(result) in self._drawing:
+            return
+        if self._staging is None:
+            self._staging = Path(tempfile.mkdtemp(prefix="gvsearch-figures-"))
+            # Imported and warmed up once here, not in every copy: this process draws
+            # its own figure at the end anyway.
+            import matplotlib
+
+            matplotlib.use("Agg")
+            _warm_up()
+        from ._outputs import write_figures
+
+        # The figures' partitions need the kernel, which this process has loaded.
+        result.labels_at(result.snapshot_positions(-1))
+        standard = _standard(result)
+        folder = self._staging / str(len(self._drawing) + len(self._drawn))
+        folder.mkdir()
+        read, write = os.pipe()
+        pid = os.fork()
+        if pid == 0:  # the copy: its figures' names, or its error, down the pipe, then out
+            code = 1
+            try:
+                # Ctrl-C is this process's parent's to handle: it stops the copies.
+                signal.signal(signal.SIGINT, signal.SIG_DFL)
+                os.close(read)
+                drawn = write_figures(result, folder, standard=standard)
+                os.write(write, json.dumps([p.name for p in drawn]).encode())
+                code = 0
+            except BaseException as exc:
+                traceback.print_exc()
+                with contextlib.suppress(OSError):
+                    os.write(write, f"!{type(exc).__name__}: {exc}".encode())
+            finally:
+                sys.stderr.flush()
+                os._exit(code)
+        os.close(write)
+        self._drawing[id(result)] = (pid, read, folder)
+
+    def _collect(self, result: SearchResult) -> Path | None:
+        """The folder of ``result``'s figures once its copy is done, or None (and why,
+        in a warning) where none drew them."""
+        key = id(result)
+        if key in self._drawn:
+            return self._drawn[key]
+        if key not in self._drawing:
+            return None
+        pid, fd, folder = self._drawing[key]
+        answer = b""
+        why = None
+        while why is None:
+            ready, _, _ = select.select([fd], [], [], TIMEOUT)
+            if not ready:
+                why = f"it took over {TIMEOUT:.0f} s"
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(pid, signal.SIGKILL)
+                break
+            chunk = os.read(fd, 1 << 16)
+            if not chunk:
+                break
+            answer += chunk
+        del self._drawing[key]
+        os.close(fd)
+        status = os.waitpid(pid, 0)[1]
+        if why is None and (status != 0 or answer[:1] == b"!"):
+            why = answer[1:].decode(errors="replace") if answer[:1] == b"!" else "it died"
+        if why is not None:
+            warnings.warn(
+                f"a figure process failed: {why}; drawing the figures in this process",
+                FigureHelperWarning,
+                stacklevel=4,
+            )
+            return None
+        self._drawn[key] = folder
+        return folder
+
+    @contextlib.contextmanager
+    def drawer(self, result: SearchResult, folder: str | os.PathLike[str]) -> Iterator[None]:
+        """:data:`~gvsearch.runs._outputs.FIGURE_DRAWER`: ``result``'s figures in
+        ``folder`` at the block's exit."""
+        yield
+        drawn = self._collect(result)
+        if drawn is None:
+            from ._outputs import write_figures
+
+            write_figures(result, folder)
+            return
+        for name in sorted(os.listdir(drawn)):
+            shutil.move(drawn / name, Path(folder) / name)
 
 
 def _stop(proc: subprocess.Popen[bytes]) -> None:

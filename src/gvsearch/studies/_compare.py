@@ -23,7 +23,8 @@ from numpy.typing import NDArray
 
 from .._io import atomic_directory, output_lock, prepare_output
 from ..results._result import SearchResult
-from ..runs._outputs import write_run
+from ..runs._figure_process import FiguresAside
+from ..runs._outputs import FIGURE_DRAWER, write_run
 from ..scenarios._scenario import Scenario, from_dict, load_scenario
 from ..strategies._baselines import sweep_width
 from ..strategies._strategy import STRATEGIES
@@ -275,39 +276,70 @@ def compare(
             "baselines move at a speed: give speed (--speed), or use a saturated or "
             "constant_speed law"
         )
+    # Each run folder's figures are drawn aside while the next runs simulate.
+    with FiguresAside() as aside:
+        drawing = aside if target is not None and figures else None
+        runs = _run_all(sc, base, names, replicates, float(t_end), seed, progress, drawing)
+        cmp = _comparison(sc, runs, float(t_end), limit)
+        if target is not None:
+            with (
+                output_lock(target),
+                atomic_directory(target, overwrite=overwrite, kind="compare") as tmp,
+            ):
+                _write_csv(tmp / "compare.csv", cmp.rows())
+                (tmp / "compare.md").write_text(_markdown(cmp, sc, speed), encoding="utf-8")
+                plot_comparison(cmp, tmp / "compare.png")
+                token = FIGURE_DRAWER.set(aside.drawer)
+                try:
+                    for sr in runs:
+                        write_run(sr.results[0], sr.scenario, tmp / sr.name, figures=figures)
+                finally:
+                    FIGURE_DRAWER.reset(token)
+    return cmp
+
+
+def _run_all(
+    sc: Scenario,
+    base: dict[str, Any],
+    names: list[str],
+    replicates: int,
+    t_end: float,
+    seed: int,
+    progress: Callable[[str], None] | None,
+    aside: FiguresAside | None,
+) -> list[StrategyRuns]:
+    """Every strategy's runs; each strategy's first run handed to ``aside`` when done."""
     runs = []
     for name in names:
         reps = replicates if getattr(STRATEGIES[name], "randomized", False) else 1
-        sr = StrategyRuns(name, _variant(base, sc, name, 0, float(t_end), seed))
+        sr = StrategyRuns(name, _variant(base, sc, name, 0, t_end, seed))
         for k in range(reps):
-            variant = sr.scenario if k == 0 else _variant(base, sc, name, k, float(t_end), seed)
+            variant = sr.scenario if k == 0 else _variant(base, sc, name, k, t_end, seed)
             res = variant.simulation(save_phi="none").run()
             sr.results.append(res)
+            if k == 0 and aside is not None:
+                aside.submit(res)
             if progress is not None:
                 progress(f"{name} #{k}: POS {res.pos_final:.4f}, t90 {res.t90}")
         runs.append(sr)
+    return runs
+
+
+def _comparison(
+    sc: Scenario, runs: list[StrategyRuns], t_end: float, limit: NDArray[np.float64]
+) -> Comparison:
+    """The runs with what their table needs: speeds, sweep widths, area and prior."""
     grid = sc.grid()
     dt = sc.strategy.dt
     widths = np.array([sweep_width(s, float(v), dt) for s, v in zip(sc.sensors(), limit)])
-    cmp = Comparison(
+    return Comparison(
         runs=runs,
-        horizon=float(t_end),
+        horizon=t_end,
         speeds=np.asarray(limit, dtype=np.float64),
         widths=widths,
         area=float(grid.n_cells * grid.cell_volume),
         prior=np.asarray(sc.initial_density(), dtype=np.float64),
     )
-    if target is not None:
-        with (
-            output_lock(target),
-            atomic_directory(target, overwrite=overwrite, kind="compare") as tmp,
-        ):
-            _write_csv(tmp / "compare.csv", cmp.rows())
-            (tmp / "compare.md").write_text(_markdown(cmp, sc, speed), encoding="utf-8")
-            plot_comparison(cmp, tmp / "compare.png")
-            for sr in runs:
-                write_run(sr.results[0], sr.scenario, tmp / sr.name, figures=figures)
-    return cmp
 
 
 def _write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
