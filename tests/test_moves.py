@@ -36,6 +36,40 @@ def _domain(ndim, masked, rng):
     return CellMask(grid, _with_holes(grid, rng, 2))
 
 
+@pytest.mark.parametrize("ndim", [2, 3])
+@pytest.mark.parametrize("radius", [False, True], ids=["unlimited", "radius"])
+def test_rows_a_candidate_cannot_take_add_the_same_bits(ndim, radius):
+    # Narrow sensors: most rows are out of a candidate's reach or below the others' bar,
+    # and add their base sum instead of their cells; with every row's bar at -inf none
+    # is skipped. The scores are the same bits either way.
+    rng = np.random.default_rng([ndim, radius])
+    domain = _domain(ndim, False, rng)
+    grid = domain.grid
+    sensors = [gv.GaussianSensor(0.8, 20.0, 1.0 if radius else None) for _ in range(5)]
+    pos = random_positions(rng, grid, 5)
+    phi = rng.random(grid.shape)
+    scorer = MoveScorer(domain, Team(sensors), phi)
+    scorer.prepare(pos, 2)
+    candidates = np.concatenate([random_positions(rng, grid, 6), pos[2:3]])
+    skipping = scorer(candidates)
+    # The rows each candidate skips, by the rule of score_moves: out of its reach, or
+    # its best score there below the row's least bar.
+    row_bar = scorer._fields[4]
+    *lead, z = grid.axes
+    near = sum(
+        np.subtract.outer(np.meshgrid(*lead, indexing="ij")[k].ravel(), candidates[:, k]) ** 2
+        for k in range(len(lead))
+    ) + np.min(np.subtract.outer(z, candidates[:, -1]) ** 2, axis=0)
+    s = sensors[0]
+    reach = np.inf if s.radius is None else s.radius**2
+    skipped = (near > reach) | (np.log(s.k) - s.alpha * near < row_bar[:, None])
+    assert 0 < skipped.mean() < 1
+    row_bar[:] = -np.inf  # no row below its bar: only the rows out of reach are skipped
+    assert np.array_equal(scorer(candidates), skipping)
+    expected = _objectives(domain, pos, Team(sensors), phi, 2, candidates)
+    np.testing.assert_allclose(skipping, expected, rtol=1e-12)
+
+
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(
     seed=st.integers(0, 2**32 - 1),

@@ -18,16 +18,30 @@ import numpy as np
 # split factors (whose in-row factor may underflow there). So does score_moves, in the
 # rows that reach below it: such a value is under 1e-304, but a density of 1e300, or a
 # sensor that reaches no cell centre above it, makes it count.
-from ._numba_kernel import _SPLIT_MIN
+from ._numba_kernel import _SPLIT_MIN, _inner
 
 # exp of a log f below this is 0 (the smallest subnormal is about e^-744.4).
 _EXP_MIN = -760.0
 
 
+@_inner(nogil=True)
+def _row_total(t, n):
+    """The sum of ``t[:n]`` (``t`` zero from ``n`` to ``n + 3``) in four running sums, in
+    a fixed order: shorter chains of dependent additions than one running sum."""
+    s0 = s1 = s2 = s3 = 0.0
+    for q in range(0, n, 4):
+        s0 += t[q]
+        s1 += t[q + 1]
+        s2 += t[q + 2]
+        s3 += t[q + 3]
+    return (s0 + s1) + (s2 + s3)
+
+
 @numba.njit(cache=True, nogil=True)
 def others_best(
-    ax, ay, az, phi, mask, has_mask, labels_o, value_o, pos, pa, pb, i, rho, bar, value, later
-):
+    ax, ay, az, phi, mask, has_mask, labels_o, value_o, pos, pa, pb, i, rho, bar, value, later,
+    row_bar, row_base,
+):  # fmt: skip
     """Per cell of the kernel's padded 3-D grid (axes ``ax, ay, az``), what agent ``i``
     at any position competes with: the density (0 outside the mask), the score agent
     ``i`` must exceed to take the cell (``bar``: -inf where no other agent reaches it)
@@ -41,7 +55,10 @@ def others_best(
     ``labels_o`` and ``value_o`` are a pass of the team without agent ``i`` (which
     numbers the others without it); ``pos`` of shape (n_agents, 3) holds every agent's
     position (row ``i`` unused), ``pa, pb`` their Gaussian parameters (log k, alpha).
-    Writes four flat arrays over the grid's cells in C order: rho, bar, value, later.
+    Writes four flat arrays over the grid's cells in C order: rho, bar, value, later;
+    and per row along the contiguous axis (C order) its least bar and the sum of ``rho
+    * value`` over it, in :func:`score_moves`' order: a candidate that takes no cell of
+    the row adds exactly that.
     """
     nx, ny, nz = ax.size, ay.size, az.size
     n = pos.shape[0]
@@ -50,6 +67,9 @@ def others_best(
     labels1 = labels_o.reshape(labels_o.size)
     value1 = value_o.reshape(value_o.size)
     bs = np.empty(n)
+    t = np.empty(nz + 4)
+    for q in range(nz + 4):
+        t[q] = 0.0
     for ix in range(nx):
         for iy in range(ny):
             for j in range(n):
@@ -73,14 +93,25 @@ def others_best(
                     bar[k] = -math.inf
                     value[k] = 0.0
                     later[k] = 0.0
+                t[iz] = rho[k] * value[k]
+            least = math.inf
+            for iz in range(nz):
+                least = min(least, bar[lo + np.uint64(iz)])
+            row_bar[ix * ny + iy] = least
+            row_base[ix * ny + iy] = _row_total(t, nz)
 
 
 @numba.njit(cache=True, nogil=True)
-def score_moves(ax, ay, az, rho, bar, value, later, a, b, reach, cand):
+def score_moves(ax, ay, az, rho, bar, value, later, row_bar, row_base, a, b, reach, cand):
     """Sum over cells of ``rho * f_best`` with the agent of Gaussian parameters ``a, b``
     (log k, alpha) and squared range ``reach`` at each row of ``cand`` (shape
-    (n_candidates, 3)), against the bar of :func:`others_best` (flat arrays).
-    Returns float64 of shape (n_candidates,).
+    (n_candidates, 3)), against the bar of :func:`others_best` (flat arrays, and its
+    two per row). Returns float64 of shape (n_candidates,).
+
+    A candidate whose best score on a row (at the row's cell nearest to it: the same
+    expressions, and rounding is monotone) stays below the row's least bar, or that
+    reaches none of its cells, takes none of them: the row adds its base sum, the very
+    number its cells would have added.
 
     Row by row, every candidate in turn, so that a row of the four fields stays in the
     first-level cache for all of them. As in the kernel's row loops: unsigned offsets
@@ -117,6 +148,10 @@ def score_moves(ax, ay, az, rho, bar, value, later, a, b, reach, cand):
                 ex = ax[ix] - cand[c, 0]
                 ey = ay[iy] - cand[c, 1]
                 bs = ex * ex + ey * ey
+                near = bs + dd_lo[c]
+                if near > reach or a - b * near < row_bar[ix * ny + iy]:
+                    out[c] += row_base[ix * ny + iy]
+                    continue
                 eb = math.exp(a - b * bs)
                 ddc = dd[c]
                 erc = er[c]
@@ -146,11 +181,5 @@ def score_moves(ax, ay, az, rho, bar, value, later, a, b, reach, cand):
                             o = bar[lo + k]
                             if (s > o) | ((s == o) & (later[lo + k] > 0.0)):
                                 t[k] = rho[lo + k] * math.exp(s)
-                s0 = s1 = s2 = s3 = 0.0
-                for q in range(0, nz, 4):
-                    s0 += t[q]
-                    s1 += t[q + 1]
-                    s2 += t[q + 2]
-                    s3 += t[q + 3]
-                out[c] += (s0 + s1) + (s2 + s3)
+                out[c] += _row_total(t, nz)
     return out
