@@ -35,7 +35,7 @@ import sys
 import tempfile
 import traceback
 import warnings
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -201,25 +201,9 @@ class FiguresAside:
         standard = _standard(result)
         folder = self._staging / str(len(self._drawing) + len(self._drawn))
         folder.mkdir()
-        read, write = os.pipe()
-        pid = os.fork()
-        if pid == 0:  # the copy: its figures' names, or its error, down the pipe, then out
-            code = 1
-            try:
-                # Ctrl-C is this process's parent's to handle: it stops the copies.
-                signal.signal(signal.SIGINT, signal.SIG_DFL)
-                os.close(read)
-                drawn = write_figures(result, folder, standard=standard)
-                os.write(write, json.dumps([p.name for p in drawn]).encode())
-                code = 0
-            except BaseException as exc:
-                traceback.print_exc()
-                with contextlib.suppress(OSError):
-                    os.write(write, f"!{type(exc).__name__}: {exc}".encode())
-            finally:
-                sys.stderr.flush()
-                os._exit(code)
-        os.close(write)
+        pid, read = _fork_drawing(
+            lambda: [p.name for p in write_figures(result, folder, standard=standard)]
+        )
         self._drawing[id(result)] = (pid, read, folder)
 
     def _collect(self, result: SearchResult) -> Path | None:
@@ -247,8 +231,7 @@ class FiguresAside:
         del self._drawing[key]
         os.close(fd)
         status = os.waitpid(pid, 0)[1]
-        if why is None and (status != 0 or answer[:1] == b"!"):
-            why = answer[1:].decode(errors="replace") if answer[:1] == b"!" else "it died"
+        why = why or _failure(status, answer)
         if why is not None:
             warnings.warn(
                 f"a figure process failed: {why}; drawing the figures in this process",
@@ -423,6 +406,40 @@ def _warm_up() -> None:
     fig.canvas.draw()
 
 
+def _fork_drawing(draw: Callable[[], list[str]]) -> tuple[int, int]:
+    """Run ``draw`` in a forked copy of this process: the copy's pid, and the pipe on
+    which it answers with the JSON list of the names ``draw`` returned, or with ``!``
+    and its error."""
+    read, write = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the copy: its answer down the pipe, then out
+        code = 1
+        try:
+            # Ctrl-C is for the process that forked this one: it stops its copies.
+            signal.signal(signal.SIGINT, signal.SIG_DFL)
+            os.close(read)
+            os.write(write, json.dumps(draw()).encode())
+            code = 0
+        # os._exit below would drop the traceback, which stderr keeps.
+        except BaseException as exc:
+            traceback.print_exc()
+            with contextlib.suppress(OSError):
+                os.write(write, f"!{type(exc).__name__}: {exc}".encode())
+        finally:
+            sys.stderr.flush()
+            os._exit(code)
+    os.close(write)
+    return pid, read
+
+
+def _failure(status: int, answer: bytes) -> str | None:
+    """Why a copy of :func:`_fork_drawing` failed, from its exit status and its answer;
+    None where it did not."""
+    if status == 0 and answer[:1] != b"!":
+        return None
+    return answer[1:].decode(errors="replace") if answer[:1] == b"!" else "it died"
+
+
 def _draw(result: SearchResult, folder: Path, standard: NDArray[np.int32] | None) -> list[str]:
     """Draw the figures in two processes where this one can fork (Linux): the command
     waits for them with its files written, so the second core would stand idle."""
@@ -435,28 +452,12 @@ def _draw(result: SearchResult, folder: Path, standard: NDArray[np.int32] | None
     first, second = ("partition.png", "phi.png"), ("trajectories.png", "uncertainty.png")
     if sys.platform != "linux":
         return draw(FIGURES)
-    read, write = os.pipe()
-    pid = os.fork()
-    if pid == 0:  # the second process: its names, or its error, down the pipe, then out
-        code = 1
-        try:
-            os.close(read)
-            os.write(write, json.dumps(draw(second)).encode())
-            code = 0
-        # os._exit below would drop the traceback, which the helper's stderr keeps.
-        except BaseException as exc:
-            traceback.print_exc()
-            with contextlib.suppress(OSError):
-                os.write(write, f"!{type(exc).__name__}: {exc}".encode())
-        finally:
-            sys.stderr.flush()
-            os._exit(code)
-    os.close(write)
+    pid, read = _fork_drawing(lambda: draw(second))
     mine = draw(first)
     with os.fdopen(read, "rb") as fh:
         theirs = fh.read()
-    if os.waitpid(pid, 0)[1] != 0:
-        why = theirs[1:].decode(errors="replace") if theirs[:1] == b"!" else "it died"
+    why = _failure(os.waitpid(pid, 0)[1], theirs)
+    if why is not None:
         raise RuntimeError(f"the second drawing process failed: {why}")
     done = set(mine) | set(json.loads(theirs))
     return [n for n in FIGURES if n in done]
