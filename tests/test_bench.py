@@ -50,7 +50,7 @@ def test_bench_command_help():
 def test_a_missing_startup_file_fails_before_benchmarking(tmp_path):
     r = CliRunner().invoke(app, ["bench", "--quick", "--startup", str(tmp_path / "missing.toml")])
     assert r.exit_code == 2 and "scenario file not found" in r.output
-    assert "| 2-D pass" not in r.output  # no benchmark ran
+    assert "calibration" not in r.output and "| case" not in r.output  # nothing timed
 
 
 def test_a_busy_core_is_warned_about(monkeypatch):

@@ -744,8 +744,14 @@ def bench(
         run_benchmarks,
         speed_warning,
     )
-    from ..scenarios._scenario import ScenarioError
+    from ..scenarios._scenario import ScenarioError, load_scenario
 
+    if startup is not None:
+        # Before anything is printed or timed: a wrong file wastes no calibration.
+        try:
+            load_scenario(startup)
+        except ScenarioError as exc:
+            _fail(f"--startup {startup}:\n{exc}", code=2)
     for key, value in machine().items():
         typer.echo(f"{key}: {value}")
     warning = load_warning()
@@ -754,10 +760,7 @@ def bench(
     before = calibration_ms()
     typer.echo(f"calibration (a fixed workload): {before:.2f} ms")
     typer.echo(TABLE_HEADER)
-    try:
-        run_benchmarks(repeat=repeat, quick=quick, example=startup, report=typer.echo)
-    except ScenarioError as exc:
-        _fail(f"--startup {startup}:\n{exc}", code=2)
+    run_benchmarks(repeat=repeat, quick=quick, example=startup, report=typer.echo)
     after = calibration_ms()
     typer.echo(f"calibration after the table: {after:.2f} ms")
     warning = speed_warning(before, after)
