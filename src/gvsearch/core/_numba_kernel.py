@@ -312,14 +312,14 @@ def _node(mode, a, b, r2, eb, er, fe):
     return sc, f
 
 
-assert UNREACHED == OUTSIDE + 1  # _label counts on it
-
-
 @numba.njit(cache=True, inline="always")
 def _label(agent, own, inside):
-    # agent if own, else UNREACHED inside the mask and OUTSIDE outside it. Arithmetic,
-    # not a selection: the compiler turned nested selections into two masked stores.
-    return OUTSIDE + np.int64(inside) + np.int64(own) * (agent - UNREACHED)
+    # agent if own, else UNREACHED inside the mask and OUTSIDE outside it: selections of
+    # int32, the labels' own width (64-bit arithmetic narrowed to 32 bits took twice the
+    # vector operations), and a store that happens whatever they select (a selected
+    # store compiled to masked stores, slow on Zen).
+    other = np.int32(UNREACHED) if inside else np.int32(OUTSIDE)
+    return np.int32(agent) if own else other
 
 
 @_inner(fastmath={"reassoc"})
