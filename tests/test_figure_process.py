@@ -478,3 +478,30 @@ def test_an_interrupted_compare_leaves_no_copy_drawing(
     assert time.monotonic() - t0 < 30  # the copies were not waited for
     assert len(forks) == 2 and not [p for p in forks if _alive(p)]
     assert not staged[0].exists() and list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="copies are forked on Linux only")
+@pytest.mark.parametrize("broken", ["fork", "mkdtemp"])
+def test_a_copy_that_cannot_start_leaves_the_figures_to_this_process(
+    scenario, tmp_path, monkeypatch, broken
+):
+    # No process left to fork (EAGAIN), or no staging folder: the comparison is still
+    # written, with the figures drawn here, and no descriptor is left open.
+    monkeypatch.setenv(fp.ENV, "0")
+    _compare(scenario, tmp_path / "here")
+    monkeypatch.delenv(fp.ENV)
+
+    real = fp.tempfile.mkdtemp
+
+    def fail(*args, **kw):
+        if broken == "fork" or kw.get("prefix") == "gvsearch-figures-":
+            raise BlockingIOError(11, "Resource temporarily unavailable")
+        return real(*args, **kw)
+
+    monkeypatch.setattr(fp.os if broken == "fork" else fp.tempfile, broken, fail)
+    before = sorted(os.listdir("/proc/self/fd"))
+    with pytest.warns(fp.FigureHelperWarning, match="could not start") as caught:
+        _compare(scenario, tmp_path / "aside")
+    assert len(caught) == 1
+    assert sorted(os.listdir("/proc/self/fd")) == before
+    assert _files(tmp_path / "aside") == _files(tmp_path / "here")

@@ -187,7 +187,11 @@ class FiguresAside:
         if not self.enabled or id(result) in self._drawing:
             return
         if self._staging is None:
-            self._staging = Path(tempfile.mkdtemp(prefix="gvsearch-figures-"))
+            try:
+                self._staging = Path(tempfile.mkdtemp(prefix="gvsearch-figures-"))
+            except OSError as exc:
+                self._cannot(exc)
+                return
             # Imported and warmed up once here, not in every copy: this process draws
             # its own figure at the end anyway.
             import matplotlib
@@ -200,11 +204,26 @@ class FiguresAside:
         result.labels_at(result.snapshot_positions(-1))
         standard = _standard(result)
         folder = self._staging / str(len(self._drawing) + len(self._drawn))
-        folder.mkdir()
-        pid, read = _fork_drawing(
-            lambda: [p.name for p in write_figures(result, folder, standard=standard)]
-        )
+        try:
+            folder.mkdir()
+            pid, read = _fork_drawing(
+                lambda: [p.name for p in write_figures(result, folder, standard=standard)]
+            )
+        # No copy (a full disk; no process or memory left to fork one): this process
+        # draws this run's figures and the next ones' at write time, as it would off Linux.
+        except OSError as exc:
+            shutil.rmtree(folder, ignore_errors=True)
+            self._cannot(exc)
+            return
         self._drawing[id(result)] = (pid, read, folder)
+
+    def _cannot(self, exc: OSError) -> None:
+        self.enabled = False
+        warnings.warn(
+            f"a figure process could not start ({exc}); drawing the figures in this process",
+            FigureHelperWarning,
+            stacklevel=3,
+        )
 
     def _collect(self, result: SearchResult) -> Path | None:
         """The folder of ``result``'s figures once its copy is done, or None (and why,
@@ -411,7 +430,12 @@ def _fork_drawing(draw: Callable[[], list[str]]) -> tuple[int, int]:
     which it answers with the JSON list of the names ``draw`` returned, or with ``!``
     and its error."""
     read, write = os.pipe()
-    pid = os.fork()
+    try:
+        pid = os.fork()
+    except BaseException:
+        os.close(read)
+        os.close(write)
+        raise
     if pid == 0:  # the copy: its answer down the pipe, then out
         code = 1
         try:
