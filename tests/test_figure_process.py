@@ -505,3 +505,19 @@ def test_a_copy_that_cannot_start_leaves_the_figures_to_this_process(
     assert len(caught) == 1
     assert sorted(os.listdir("/proc/self/fd")) == before
     assert _files(tmp_path / "aside") == _files(tmp_path / "here")
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="copies are forked on Linux only")
+def test_copies_answer_on_descriptors_past_select_s_range(scenario, tmp_path, forks):
+    # A process with over a thousand files open: the copies' pipes are numbered past 1023.
+    held = []
+    try:
+        with contextlib.suppress(OSError):
+            held = [os.open(os.devnull, os.O_RDONLY) for _ in range(1100)]
+        if max(held, default=0) < 1024:
+            pytest.skip("cannot open enough files")
+        _compare(scenario, tmp_path / "cmp")
+    finally:
+        for fd in held:
+            os.close(fd)
+    assert len(forks) == 2 and (tmp_path / "cmp" / "hcds" / "phi.png").is_file()

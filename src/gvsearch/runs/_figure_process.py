@@ -236,9 +236,12 @@ class FiguresAside:
         pid, fd, folder = self._drawing[key]
         answer = b""
         why = None
+        # poll, not select: select takes no descriptor above 1023 (a process with many
+        # files open: a notebook, a server).
+        waiting = select.poll()
+        waiting.register(fd, select.POLLIN)
         while why is None:
-            ready, _, _ = select.select([fd], [], [], TIMEOUT)
-            if not ready:
+            if not waiting.poll(TIMEOUT * 1000):
                 why = f"it took over {TIMEOUT:.0f} s"
                 with contextlib.suppress(ProcessLookupError):
                     os.kill(pid, signal.SIGKILL)
