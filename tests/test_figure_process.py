@@ -521,3 +521,24 @@ def test_copies_answer_on_descriptors_past_select_s_range(scenario, tmp_path, fo
         for fd in held:
             os.close(fd)
     assert len(forks) == 2 and (tmp_path / "cmp" / "hcds" / "phi.png").is_file()
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="copies are forked on Linux only")
+def test_ctrl_c_right_after_a_fork_leaves_no_copy_drawing(
+    scenario, tmp_path, monkeypatch, forks, staged
+):
+    # Ctrl-C landing as fork returns, before the copy is recorded: the copy is stopped too.
+    _in_copies_only(monkeypatch, lambda: time.sleep(60))
+    real = fp._fork_drawing
+
+    def fork_drawing(draw):
+        answer = real(draw)
+        os.kill(os.getpid(), signal.SIGINT)
+        return answer
+
+    monkeypatch.setattr(fp, "_fork_drawing", fork_drawing)
+    with pytest.raises(KeyboardInterrupt):
+        _compare(scenario, tmp_path / "cmp")
+    assert len(forks) == 1 and not _alive(forks[0])
+    time.sleep(0.2)
+    assert not staged[0].exists() and list(tmp_path.iterdir()) == []

@@ -204,18 +204,21 @@ class FiguresAside:
         result.labels_at(result.snapshot_positions(-1))
         standard = _standard(result)
         folder = self._staging / str(len(self._drawing) + len(self._drawn))
-        try:
-            folder.mkdir()
-            pid, read = _fork_drawing(
-                lambda: [p.name for p in write_figures(result, folder, standard=standard)]
-            )
-        # No copy (a full disk; no process or memory left to fork one): this process
-        # draws this run's figures and the next ones' at write time, as it would off Linux.
-        except OSError as exc:
-            shutil.rmtree(folder, ignore_errors=True)
-            self._cannot(exc)
-            return
-        self._drawing[id(result)] = (pid, read, folder)
+        # Ctrl-C between the fork and the copy's record would leave a copy that no exit
+        # stops, drawing into a staging folder removed (and recreated by its drawing).
+        with _ctrl_c_held():
+            try:
+                folder.mkdir()
+                pid, read = _fork_drawing(
+                    lambda: [p.name for p in write_figures(result, folder, standard=standard)]
+                )
+            # No copy (a full disk; no process or memory left to fork one): this process
+            # draws this run's figures and the next ones' at write time, as off Linux.
+            except OSError as exc:
+                shutil.rmtree(folder, ignore_errors=True)
+                self._cannot(exc)
+                return
+            self._drawing[id(result)] = (pid, read, folder)
 
     def _cannot(self, exc: OSError) -> None:
         self.enabled = False
@@ -277,6 +280,24 @@ class FiguresAside:
             return
         for name in sorted(os.listdir(drawn)):
             shutil.move(drawn / name, Path(folder) / name)
+
+
+@contextlib.contextmanager
+def _ctrl_c_held() -> Iterator[None]:
+    """Ctrl-C (SIGINT) in the block handled at its exit, not inside it (the main thread
+    only: the others never see KeyboardInterrupt)."""
+    caught: list[object] = []
+    try:
+        previous = signal.signal(signal.SIGINT, lambda *frame: caught.append(frame))
+    except ValueError:  # not the main thread
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        if caught and callable(previous):
+            previous(signal.SIGINT, None)
 
 
 def _stop(proc: subprocess.Popen[bytes]) -> None:
