@@ -478,3 +478,67 @@ def test_an_interrupted_compare_leaves_no_copy_drawing(
     assert time.monotonic() - t0 < 30  # the copies were not waited for
     assert len(forks) == 2 and not [p for p in forks if _alive(p)]
     assert not staged[0].exists() and list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="copies are forked on Linux only")
+@pytest.mark.parametrize("broken", ["fork", "mkdtemp"])
+def test_a_copy_that_cannot_start_leaves_the_figures_to_this_process(
+    scenario, tmp_path, monkeypatch, broken
+):
+    # No process left to fork (EAGAIN), or no staging folder: the comparison is still
+    # written, with the figures drawn here, and no descriptor is left open.
+    monkeypatch.setenv(fp.ENV, "0")
+    _compare(scenario, tmp_path / "here")
+    monkeypatch.delenv(fp.ENV)
+
+    real = fp.tempfile.mkdtemp
+
+    def fail(*args, **kw):
+        if broken == "fork" or kw.get("prefix") == "gvsearch-figures-":
+            raise BlockingIOError(11, "Resource temporarily unavailable")
+        return real(*args, **kw)
+
+    monkeypatch.setattr(fp.os if broken == "fork" else fp.tempfile, broken, fail)
+    before = sorted(os.listdir("/proc/self/fd"))
+    with pytest.warns(fp.FigureHelperWarning, match="could not start") as caught:
+        _compare(scenario, tmp_path / "aside")
+    assert len(caught) == 1
+    assert sorted(os.listdir("/proc/self/fd")) == before
+    assert _files(tmp_path / "aside") == _files(tmp_path / "here")
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="copies are forked on Linux only")
+def test_copies_answer_on_descriptors_past_select_s_range(scenario, tmp_path, forks):
+    # A process with over a thousand files open: the copies' pipes are numbered past 1023.
+    held = []
+    try:
+        with contextlib.suppress(OSError):
+            held = [os.open(os.devnull, os.O_RDONLY) for _ in range(1100)]
+        if max(held, default=0) < 1024:
+            pytest.skip("cannot open enough files")
+        _compare(scenario, tmp_path / "cmp")
+    finally:
+        for fd in held:
+            os.close(fd)
+    assert len(forks) == 2 and (tmp_path / "cmp" / "hcds" / "phi.png").is_file()
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="copies are forked on Linux only")
+def test_ctrl_c_right_after_a_fork_leaves_no_copy_drawing(
+    scenario, tmp_path, monkeypatch, forks, staged
+):
+    # Ctrl-C landing as fork returns, before the copy is recorded: the copy is stopped too.
+    _in_copies_only(monkeypatch, lambda: time.sleep(60))
+    real = fp._fork_drawing
+
+    def fork_drawing(draw):
+        answer = real(draw)
+        os.kill(os.getpid(), signal.SIGINT)
+        return answer
+
+    monkeypatch.setattr(fp, "_fork_drawing", fork_drawing)
+    with pytest.raises(KeyboardInterrupt):
+        _compare(scenario, tmp_path / "cmp")
+    assert len(forks) == 1 and not _alive(forks[0])
+    time.sleep(0.2)
+    assert not staged[0].exists() and list(tmp_path.iterdir()) == []

@@ -187,7 +187,11 @@ class FiguresAside:
         if not self.enabled or id(result) in self._drawing:
             return
         if self._staging is None:
-            self._staging = Path(tempfile.mkdtemp(prefix="gvsearch-figures-"))
+            try:
+                self._staging = Path(tempfile.mkdtemp(prefix="gvsearch-figures-"))
+            except OSError as exc:
+                self._cannot(exc)
+                return
             # Imported and warmed up once here, not in every copy: this process draws
             # its own figure at the end anyway.
             import matplotlib
@@ -200,11 +204,29 @@ class FiguresAside:
         result.labels_at(result.snapshot_positions(-1))
         standard = _standard(result)
         folder = self._staging / str(len(self._drawing) + len(self._drawn))
-        folder.mkdir()
-        pid, read = _fork_drawing(
-            lambda: [p.name for p in write_figures(result, folder, standard=standard)]
+        # Ctrl-C between the fork and the copy's record would leave a copy that no exit
+        # stops, drawing into a staging folder removed (and recreated by its drawing).
+        with _ctrl_c_held():
+            try:
+                folder.mkdir()
+                pid, read = _fork_drawing(
+                    lambda: [p.name for p in write_figures(result, folder, standard=standard)]
+                )
+            # No copy (a full disk; no process or memory left to fork one): this process
+            # draws this run's figures and the next ones' at write time, as off Linux.
+            except OSError as exc:
+                shutil.rmtree(folder, ignore_errors=True)
+                self._cannot(exc)
+                return
+            self._drawing[id(result)] = (pid, read, folder)
+
+    def _cannot(self, exc: OSError) -> None:
+        self.enabled = False
+        warnings.warn(
+            f"a figure process could not start ({exc}); drawing the figures in this process",
+            FigureHelperWarning,
+            stacklevel=3,
         )
-        self._drawing[id(result)] = (pid, read, folder)
 
     def _collect(self, result: SearchResult) -> Path | None:
         """The folder of ``result``'s figures once its copy is done, or None (and why,
@@ -217,9 +239,12 @@ class FiguresAside:
         pid, fd, folder = self._drawing[key]
         answer = b""
         why = None
+        # poll, not select: select takes no descriptor above 1023 (a process with many
+        # files open: a notebook, a server).
+        waiting = select.poll()
+        waiting.register(fd, select.POLLIN)
         while why is None:
-            ready, _, _ = select.select([fd], [], [], TIMEOUT)
-            if not ready:
+            if not waiting.poll(TIMEOUT * 1000):
                 why = f"it took over {TIMEOUT:.0f} s"
                 with contextlib.suppress(ProcessLookupError):
                     os.kill(pid, signal.SIGKILL)
@@ -255,6 +280,26 @@ class FiguresAside:
             return
         for name in sorted(os.listdir(drawn)):
             shutil.move(drawn / name, Path(folder) / name)
+
+
+@contextlib.contextmanager
+def _ctrl_c_held() -> Iterator[None]:
+    """Ctrl-C (SIGINT) in the block handled at its exit, not inside it (the main thread
+    only: the others never see KeyboardInterrupt)."""
+    caught: list[object] = []
+    try:
+        previous = signal.signal(signal.SIGINT, lambda *frame: caught.append(frame))
+    except ValueError:  # not the main thread
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        if caught and callable(previous):
+            previous(signal.SIGINT, None)
+        elif caught and previous == signal.SIG_DFL:
+            os.kill(os.getpid(), signal.SIGINT)
 
 
 def _stop(proc: subprocess.Popen[bytes]) -> None:
@@ -411,7 +456,12 @@ def _fork_drawing(draw: Callable[[], list[str]]) -> tuple[int, int]:
     which it answers with the JSON list of the names ``draw`` returned, or with ``!``
     and its error."""
     read, write = os.pipe()
-    pid = os.fork()
+    try:
+        pid = os.fork()
+    except BaseException:
+        os.close(read)
+        os.close(write)
+        raise
     if pid == 0:  # the copy: its answer down the pipe, then out
         code = 1
         try:
