@@ -408,7 +408,7 @@ def staged(monkeypatch):
 
     def mkdtemp(**kw):
         path = real(**kw)
-        if kw.get("prefix") == "gvsearch-aside-":
+        if kw.get("prefix") == "gvsearch-figures-":
             made.append(Path(path))
         return path
 
@@ -494,7 +494,7 @@ def test_a_copy_that_cannot_start_leaves_the_figures_to_this_process(
     real = fp.tempfile.mkdtemp
 
     def fail(*args, **kw):
-        if broken == "fork" or kw.get("prefix") == "gvsearch-aside-":
+        if broken == "fork" or kw.get("prefix") == "gvsearch-figures-":
             raise BlockingIOError(11, "Resource temporarily unavailable")
         return real(*args, **kw)
 
@@ -529,14 +529,14 @@ def test_ctrl_c_right_after_a_fork_leaves_no_copy_drawing(
 ):
     # Ctrl-C landing as fork returns, before the copy is recorded: the copy is stopped too.
     _in_copies_only(monkeypatch, lambda: time.sleep(60))
-    real = fp._fork
+    real = fp._fork_drawing
 
     def fork_drawing(draw):
         answer = real(draw)
         os.kill(os.getpid(), signal.SIGINT)
         return answer
 
-    monkeypatch.setattr(fp, "_fork", fork_drawing)
+    monkeypatch.setattr(fp, "_fork_drawing", fork_drawing)
     with pytest.raises(KeyboardInterrupt):
         _compare(scenario, tmp_path / "cmp")
     assert len(forks) == 1 and not _alive(forks[0])

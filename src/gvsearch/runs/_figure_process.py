@@ -37,7 +37,7 @@ import traceback
 import warnings
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Self
+from typing import TYPE_CHECKING
 
 # Only the standard library at import: the helper must start before numba's import.
 if TYPE_CHECKING:
@@ -144,122 +144,7 @@ class FigureProcess:
             _stop(proc)
 
 
-class _Copies:
-    """Work done by forked copies of this process into folders of their own (Linux),
-    while this process goes on; the base of :class:`FiguresAside`.
-
-    :meth:`_start` forks a copy that runs ``work(folder)``; :meth:`_collect` waits for
-    it and returns the folder, or None (and why, in a warning of :attr:`warning`) where
-    no copy did the work: the caller then does it itself. Used as a context manager: at
-    its exit, by an error or Ctrl-C too, no copy is left working and the folders are
-    removed.
-    """
-
-    #: What the warnings call a copy, what this process does where none did the work,
-    #: and the warnings' category.
-    name = "a copy of this process"
-    instead = "doing its work in this process"
-    warning: type[Warning] = RuntimeWarning
-
-    def __init__(self) -> None:
-        self.enabled = sys.platform == "linux" and not _switched_off()
-        self._staging: Path | None = None
-        self._made = 0
-        # key -> (the copy's pid, the pipe it answers on, its folder); then the folders
-        # of the work done.
-        self._working: dict[object, tuple[int, int, Path]] = {}
-        self._done: dict[object, Path] = {}
-
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        for pid, fd, _ in self._working.values():
-            with contextlib.suppress(ProcessLookupError):
-                os.kill(pid, signal.SIGKILL)
-            os.close(fd)
-            os.waitpid(pid, 0)
-        self._working.clear()
-        self._done.clear()
-        if self._staging is not None:
-            shutil.rmtree(self._staging, ignore_errors=True)
-            self._staging = None
-
-    def _start(self, key: object, work: Callable[[Path], list[str]]) -> bool:
-        """Fork a copy that runs ``work`` on a new folder; False where none started."""
-        if not self.enabled or key in self._working:
-            return False
-        try:
-            if self._staging is None:
-                self._staging = Path(tempfile.mkdtemp(prefix="gvsearch-aside-"))
-        except OSError as exc:
-            self._cannot(exc)
-            return False
-        folder = self._staging / str(self._made)
-        self._made += 1
-        # Ctrl-C between the fork and the copy's record would leave a copy that no exit
-        # stops, working in a staging folder removed (and recreated by its work).
-        with _ctrl_c_held():
-            try:
-                folder.mkdir()
-                pid, read = _fork(lambda: work(folder))
-            # No copy (a full disk; no process or memory left to fork one): the caller
-            # does this work and the next, as off Linux.
-            except OSError as exc:
-                shutil.rmtree(folder, ignore_errors=True)
-                self._cannot(exc)
-                return False
-            self._working[key] = (pid, read, folder)
-        return True
-
-    def _cannot(self, exc: OSError) -> None:
-        self.enabled = False
-        warnings.warn(
-            f"{self.name} could not start ({exc}); {self.instead}",
-            self.warning,
-            stacklevel=4,
-        )
-
-    def _collect(self, key: object, timeout: float | None) -> Path | None:
-        """The folder of ``key``'s work once its copy is done (waiting at most
-        ``timeout`` seconds), or None (and why, in a warning) where no copy did it."""
-        if key in self._done:
-            return self._done[key]
-        if key not in self._working:
-            return None
-        pid, fd, folder = self._working[key]
-        answer = b""
-        why = None
-        # poll, not select: select takes no descriptor above 1023 (a process with many
-        # files open: a notebook, a server).
-        waiting = select.poll()
-        waiting.register(fd, select.POLLIN)
-        while why is None:
-            if not waiting.poll(None if timeout is None else timeout * 1000):
-                why = f"it took over {timeout:.0f} s"
-                with contextlib.suppress(ProcessLookupError):
-                    os.kill(pid, signal.SIGKILL)
-                break
-            chunk = os.read(fd, 1 << 16)
-            if not chunk:
-                break
-            answer += chunk
-        del self._working[key]
-        os.close(fd)
-        status = os.waitpid(pid, 0)[1]
-        why = why or _failure(status, answer)
-        if why is not None:
-            warnings.warn(
-                f"{self.name} failed: {why}; {self.instead}",
-                self.warning,
-                stacklevel=4,
-            )
-            return None
-        self._done[key] = folder
-        return folder
-
-
-class FiguresAside(_Copies):
+class FiguresAside:
     """Several runs' figures, each drawn by a forked copy of this process as soon as
     its run is done, while this process goes on with the next run (the second core
     would stand idle: a pass on a small grid runs on one thread).
@@ -274,15 +159,39 @@ class FiguresAside(_Copies):
     not collected are removed.
     """
 
-    name = "a figure process"
-    instead = "drawing the figures in this process"
-    warning = FigureHelperWarning
+    def __init__(self) -> None:
+        self.enabled = sys.platform == "linux" and not _switched_off()
+        self._staging: Path | None = None
+        # id(result) -> (the copy's pid, the pipe it answers on, its folder); then the
+        # folders whose figures are drawn.
+        self._drawing: dict[int, tuple[int, int, Path]] = {}
+        self._drawn: dict[int, Path] = {}
+
+    def __enter__(self) -> FiguresAside:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for pid, fd, _ in self._drawing.values():
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+            os.close(fd)
+            os.waitpid(pid, 0)
+        self._drawing.clear()
+        self._drawn.clear()
+        if self._staging is not None:
+            shutil.rmtree(self._staging, ignore_errors=True)
+            self._staging = None
 
     def submit(self, result: SearchResult) -> None:
         """Start drawing ``result``'s figures in a copy of this process."""
-        if not self.enabled or id(result) in self._working:
+        if not self.enabled or id(result) in self._drawing:
             return
         if self._staging is None:
+            try:
+                self._staging = Path(tempfile.mkdtemp(prefix="gvsearch-figures-"))
+            except OSError as exc:
+                self._cannot(exc)
+                return
             # Imported and warmed up once here, not in every copy: this process draws
             # its own figure at the end anyway.
             import matplotlib
@@ -294,17 +203,76 @@ class FiguresAside(_Copies):
         # The figures' partitions need the kernel, which this process has loaded.
         result.labels_at(result.snapshot_positions(-1))
         standard = _standard(result)
-        self._start(
-            id(result),
-            lambda folder: [p.name for p in write_figures(result, folder, standard=standard)],
+        folder = self._staging / str(len(self._drawing) + len(self._drawn))
+        # Ctrl-C between the fork and the copy's record would leave a copy that no exit
+        # stops, drawing into a staging folder removed (and recreated by its drawing).
+        with _ctrl_c_held():
+            try:
+                folder.mkdir()
+                pid, read = _fork_drawing(
+                    lambda: [p.name for p in write_figures(result, folder, standard=standard)]
+                )
+            # No copy (a full disk; no process or memory left to fork one): this process
+            # draws this run's figures and the next ones' at write time, as off Linux.
+            except OSError as exc:
+                shutil.rmtree(folder, ignore_errors=True)
+                self._cannot(exc)
+                return
+            self._drawing[id(result)] = (pid, read, folder)
+
+    def _cannot(self, exc: OSError) -> None:
+        self.enabled = False
+        warnings.warn(
+            f"a figure process could not start ({exc}); drawing the figures in this process",
+            FigureHelperWarning,
+            stacklevel=3,
         )
+
+    def _collect(self, result: SearchResult) -> Path | None:
+        """The folder of ``result``'s figures once its copy is done, or None (and why,
+        in a warning) where none drew them."""
+        key = id(result)
+        if key in self._drawn:
+            return self._drawn[key]
+        if key not in self._drawing:
+            return None
+        pid, fd, folder = self._drawing[key]
+        answer = b""
+        why = None
+        # poll, not select: select takes no descriptor above 1023 (a process with many
+        # files open: a notebook, a server).
+        waiting = select.poll()
+        waiting.register(fd, select.POLLIN)
+        while why is None:
+            if not waiting.poll(TIMEOUT * 1000):
+                why = f"it took over {TIMEOUT:.0f} s"
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(pid, signal.SIGKILL)
+                break
+            chunk = os.read(fd, 1 << 16)
+            if not chunk:
+                break
+            answer += chunk
+        del self._drawing[key]
+        os.close(fd)
+        status = os.waitpid(pid, 0)[1]
+        why = why or _failure(status, answer)
+        if why is not None:
+            warnings.warn(
+                f"a figure process failed: {why}; drawing the figures in this process",
+                FigureHelperWarning,
+                stacklevel=4,
+            )
+            return None
+        self._drawn[key] = folder
+        return folder
 
     @contextlib.contextmanager
     def drawer(self, result: SearchResult, folder: str | os.PathLike[str]) -> Iterator[None]:
         """:data:`~gvsearch.runs._outputs.FIGURE_DRAWER`: ``result``'s figures in
         ``folder`` at the block's exit."""
         yield
-        drawn = self._collect(id(result), TIMEOUT)
+        drawn = self._collect(result)
         if drawn is None:
             from ._outputs import write_figures
 
@@ -483,9 +451,9 @@ def _warm_up() -> None:
     fig.canvas.draw()
 
 
-def _fork(work: Callable[[], list[str]]) -> tuple[int, int]:
-    """Run ``work`` in a forked copy of this process: the copy's pid, and the pipe on
-    which it answers with the JSON list of the names ``work`` returned, or with ``!``
+def _fork_drawing(draw: Callable[[], list[str]]) -> tuple[int, int]:
+    """Run ``draw`` in a forked copy of this process: the copy's pid, and the pipe on
+    which it answers with the JSON list of the names ``draw`` returned, or with ``!``
     and its error."""
     read, write = os.pipe()
     try:
@@ -500,7 +468,7 @@ def _fork(work: Callable[[], list[str]]) -> tuple[int, int]:
             # Ctrl-C is for the process that forked this one: it stops its copies.
             signal.signal(signal.SIGINT, signal.SIG_DFL)
             os.close(read)
-            os.write(write, json.dumps(work()).encode())
+            os.write(write, json.dumps(draw()).encode())
             code = 0
         # os._exit below would drop the traceback, which stderr keeps.
         except BaseException as exc:
@@ -515,7 +483,7 @@ def _fork(work: Callable[[], list[str]]) -> tuple[int, int]:
 
 
 def _failure(status: int, answer: bytes) -> str | None:
-    """Why a copy of :func:`_fork` failed, from its exit status and its answer;
+    """Why a copy of :func:`_fork_drawing` failed, from its exit status and its answer;
     None where it did not."""
     if status == 0 and answer[:1] != b"!":
         return None
@@ -534,7 +502,7 @@ def _draw(result: SearchResult, folder: Path, standard: NDArray[np.int32] | None
     first, second = ("partition.png", "phi.png"), ("trajectories.png", "uncertainty.png")
     if sys.platform != "linux":
         return draw(FIGURES)
-    pid, read = _fork(lambda: draw(second))
+    pid, read = _fork_drawing(lambda: draw(second))
     mine = draw(first)
     with os.fdopen(read, "rb") as fh:
         theirs = fh.read()
