@@ -54,7 +54,7 @@ def test_rows_a_candidate_cannot_take_add_the_same_bits(ndim, radius):
     skipping = scorer(candidates)
     # The rows each candidate skips, by the rule of score_moves: out of its reach, or
     # its best score there below the row's least bar.
-    row_bar = scorer._fields[4]
+    row_bar = scorer._fields[3]
     *lead, z = grid.axes
     near = sum(
         np.subtract.outer(np.meshgrid(*lead, indexing="ij")[k].ravel(), candidates[:, k]) ** 2
@@ -62,12 +62,34 @@ def test_rows_a_candidate_cannot_take_add_the_same_bits(ndim, radius):
     ) + np.min(np.subtract.outer(z, candidates[:, -1]) ** 2, axis=0)
     s = sensors[0]
     reach = np.inf if s.radius is None else s.radius**2
-    skipped = (near > reach) | (np.log(s.k) - s.alpha * near < row_bar[:, None])
+    skipped = (near > reach) | (np.log(s.k) - s.alpha * near <= row_bar[:, None])
     assert 0 < skipped.mean() < 1
     row_bar[:] = -np.inf  # no row below its bar: only the rows out of reach are skipped
     assert np.array_equal(scorer(candidates), skipping)
     expected = _objectives(domain, pos, Team(sensors), phi, 2, candidates)
     np.testing.assert_allclose(skipping, expected, rtol=1e-12)
+
+
+@pytest.mark.parametrize("agent", [0, 1])
+def test_the_bar_gives_tied_cells_to_the_lower_index(agent):
+    # Equal sensors mirrored about x = 2 and a column of cell centres on x = 2: those
+    # cells tie, and a pass gives them to agent 0, whichever of the two moves. The cells
+    # the moving agent takes by the scorer's bar must be those a pass gives it.
+    grid = gv.Grid([0.0, 0.0], [4.0, 4.0], (5, 4))
+    team = Team([gv.GaussianSensor(0.8, 0.3)] * 2)
+    pos = np.array([[1.0, 2.0], [3.0, 2.0]])
+    phi = np.ones(grid.shape)
+    scorer = MoveScorer(as_domain(grid), team, phi)
+    scorer.prepare(pos, agent)
+    labels = evaluate(
+        as_domain(grid), pos, team, phi, search=False, backend="numba"
+    ).partition.labels
+    assert (labels[2] == 0).all()  # the tie the test is about
+    _, pa, pb, _ = team.compiled
+    x, y = (np.subtract.outer(a, p) for a, p in zip(grid.axes, pos[agent]))
+    score = pa[agent] - pb[agent] * ((0.0 + x[:, None] ** 2) + y[None, :] ** 2)
+    bar = scorer._fields[1].reshape(grid.shape)
+    np.testing.assert_array_equal(score > bar, labels == agent)
 
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])

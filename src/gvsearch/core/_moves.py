@@ -70,8 +70,8 @@ class MoveScorer:
         self._axes = (*(_FLAT,) * (3 - d), *(_read_only(a, a.shape) for a in grid.axes))
         self._phi3 = _read_only(np.asarray(phi, dtype=np.float64), self._shape3)
         n, rows = grid.n_cells, grid.n_cells // grid.shape[-1]
-        # rho, bar, value, later per cell; the least bar and the base sum per row.
-        self._fields = (*(np.empty(n) for _ in range(4)), np.empty(rows), np.empty(rows))
+        # rho, bar, kept per cell; the least bar and the base sum per row.
+        self._fields = (*(np.empty(n) for _ in range(3)), np.empty(rows), np.empty(rows))
         self._workspace = Workspace(grid)
         self._sensor: tuple[float, float, float] | None = None
         self._volume = grid.cell_volume

@@ -39,26 +39,26 @@ def _row_total(t, n):
 
 @numba.njit(cache=True, nogil=True)
 def others_best(
-    ax, ay, az, phi, mask, has_mask, labels_o, value_o, pos, pa, pb, i, rho, bar, value, later,
+    ax, ay, az, phi, mask, has_mask, labels_o, value_o, pos, pa, pb, i, rho, bar, kept,
     row_bar, row_base,
 ):  # fmt: skip
     """Per cell of the kernel's padded 3-D grid (axes ``ax, ay, az``), what agent ``i``
     at any position competes with: the density (0 outside the mask), the score agent
     ``i`` must exceed to take the cell (``bar``: -inf where no other agent reaches it)
-    and the value of the other agent that has it otherwise.
+    and ``rho`` times the value of the other agent that has it otherwise (``kept``).
 
     The kernel ranks agents in index order and keeps the first of equal scores, so
-    agent ``i`` also takes a cell from a later agent at an equal score: ``later`` is 1.0
-    in those cells, 0.0 elsewhere (a double, not a bool, so that the comparisons of
-    :func:`score_moves` stay one vector width).
+    agent ``i`` also takes a cell from a later agent at an equal score: there the bar
+    is the next double below that agent's score, which a score exceeds exactly when it
+    is at least that agent's (no double lies between them).
 
     ``labels_o`` and ``value_o`` are a pass of the team without agent ``i`` (which
     numbers the others without it); ``pos`` of shape (n_agents, 3) holds every agent's
     position (row ``i`` unused), ``pa, pb`` their Gaussian parameters (log k, alpha).
-    Writes four flat arrays over the grid's cells in C order: rho, bar, value, later;
-    and per row along the contiguous axis (C order) its least bar and the sum of ``rho
-    * value`` over it, in :func:`score_moves`' order: a candidate that takes no cell of
-    the row adds exactly that.
+    Writes three flat arrays over the grid's cells in C order: rho, bar, kept; and per
+    row along the contiguous axis (C order) its least bar and the sum of ``kept`` over
+    it, in :func:`score_moves`' order: a candidate that takes no cell of the row adds
+    exactly that.
     """
     nx, ny, nz = ax.size, ay.size, az.size
     n = pos.shape[0]
@@ -86,14 +86,13 @@ def others_best(
                     j = label + (label >= i)  # the other agent's index in the team
                     d = az[iz] - pos[j, 2]
                     # The kernel's own expression for agent j's score (_sweep, _tile).
-                    bar[k] = pa[j] - pb[j] * (bs[j] + d * d)
-                    value[k] = value1[k]
-                    later[k] = 1.0 if i < j else 0.0
+                    score = pa[j] - pb[j] * (bs[j] + d * d)
+                    bar[k] = np.nextafter(score, -math.inf) if i < j else score
+                    kept[k] = rho[k] * value1[k]
                 else:
                     bar[k] = -math.inf
-                    value[k] = 0.0
-                    later[k] = 0.0
-                t[iz] = rho[k] * value[k]
+                    kept[k] = 0.0
+                t[iz] = kept[k]
             least = math.inf
             for iz in range(nz):
                 least = min(least, bar[lo + np.uint64(iz)])
@@ -102,14 +101,14 @@ def others_best(
 
 
 @numba.njit(cache=True, nogil=True)
-def score_moves(ax, ay, az, rho, bar, value, later, row_bar, row_base, a, b, reach, cand):
+def score_moves(ax, ay, az, rho, bar, kept, row_bar, row_base, a, b, reach, cand):
     """Sum over cells of ``rho * f_best`` with the agent of Gaussian parameters ``a, b``
     (log k, alpha) and squared range ``reach`` at each row of ``cand`` (shape
     (n_candidates, 3)), against the bar of :func:`others_best` (flat arrays, and its
     two per row). Returns float64 of shape (n_candidates,).
 
     A candidate whose best score on a row (at the row's cell nearest to it: the same
-    expressions, and rounding is monotone) stays below the row's least bar, or that
+    expressions, and rounding is monotone) does not exceed the row's least bar, or that
     reaches none of its cells, takes none of them: the row adds its base sum, the very
     number its cells would have added.
 
@@ -149,7 +148,7 @@ def score_moves(ax, ay, az, rho, bar, value, later, row_bar, row_base, a, b, rea
                 ey = ay[iy] - cand[c, 1]
                 bs = ex * ex + ey * ey
                 near = bs + dd_lo[c]
-                if near > reach or a - b * near < row_bar[ix * ny + iy]:
+                if near > reach or a - b * near <= row_bar[ix * ny + iy]:
                     out[c] += row_base[ix * ny + iy]
                     continue
                 eb = math.exp(a - b * bs)
@@ -159,17 +158,11 @@ def score_moves(ax, ay, az, rho, bar, value, later, row_bar, row_base, a, b, rea
                     k = np.uint64(iz)
                     r2 = bs + ddc[k]
                     s = a - b * r2
-                    o, v, w, e, tie = (
-                        bar[lo + k],
-                        value[lo + k],
-                        rho[lo + k],
-                        erc[k],
-                        later[lo + k],
-                    )
+                    o, w, v, e = bar[lo + k], rho[lo + k], kept[lo + k], erc[k]
                     # Out of range (where the kernel's score is -inf) the agent wins nothing.
-                    win = (r2 <= reach) & ((s > o) | ((s == o) & (tie > 0.0)))
-                    mine = eb * e if s >= _SPLIT_MIN else 0.0
-                    t[k] = w * (mine if win else v)
+                    win = (r2 <= reach) & (s > o)
+                    mine = w * (eb * e if s >= _SPLIT_MIN else 0.0)
+                    t[k] = mine if win else v
                 if a - b * (bs + dd_hi[c]) < _SPLIT_MIN and a - b * (bs + dd_lo[c]) > _EXP_MIN:
                     # Some cells of the row score below _SPLIT_MIN with a value above 0:
                     # exp(log f) there, as the kernel (a scalar loop, rare rows only).
@@ -178,8 +171,7 @@ def score_moves(ax, ay, az, rho, bar, value, later, row_bar, row_base, a, b, rea
                         r2 = bs + ddc[k]
                         s = a - b * r2
                         if s < _SPLIT_MIN and r2 <= reach:
-                            o = bar[lo + k]
-                            if (s > o) | ((s == o) & (later[lo + k] > 0.0)):
+                            if s > bar[lo + k]:
                                 t[k] = rho[lo + k] * math.exp(s)
                 out[c] += _row_total(t, nz)
     return out
