@@ -120,9 +120,11 @@ class MoveScorer:
         if self._sensor is None:
             raise RuntimeError("call prepare(positions, agent) before scoring moves")
         cand = _padded(np.atleast_2d(np.asarray(candidates, dtype=np.float64)))
-        cand = _read_only(cand, cand.shape)
-        out = _kernel().score_moves(*self._axes, *self._fields, *self._sensor, cand)
-        return np.asarray(out * self._volume, dtype=np.float64)
+        cand.flags.writeable = False  # a fresh array: read-only as _read_only makes them
+        out: NDArray[np.float64] = _kernel().score_moves(
+            *self._axes, *self._fields, *self._sensor, cand
+        )
+        return out * self._volume
 
 
 @lru_cache(maxsize=1)

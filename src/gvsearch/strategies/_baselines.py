@@ -621,13 +621,14 @@ class Greedy(_OwnHeading):
                         trial = best.copy()
                         trial[axis] += sign * delta
                         gap = trial - p0[i]
-                        norm = float(np.linalg.norm(gap))
+                        # np.linalg.norm's own expression, without its Python layer.
+                        norm = math.sqrt(gap.dot(gap))
                         if norm > reach:
                             trial = p0[i] + gap * (reach / norm)
                         trial = sim.domain.move(p0[i][None], trial[None])[0]
                         if scorer is None:
                             s, s_exact = removal(i, trial), True
-                        elif np.array_equal(trial, best):
+                        elif (trial == best).all():
                             continue  # the domain moved it back: the same score, no move
                         else:
                             s, s_exact = float(scorer(trial[None])[0]), False
