@@ -714,7 +714,7 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
                             if nr == 0:
                                 ridx[0] = 0  # the entry of a row without candidates
                             start = (ix * ny + iy) * nz + z0
-                            rt = (ix - x0) * (y1 - y0) + iy - y0
+                            rt = (ix - x0) * (y1 - y0) + iy - y0  # the row in its column
                             s = row_seg[rt]
                             if (
                                 nr == 1
