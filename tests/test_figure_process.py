@@ -8,6 +8,7 @@ import signal
 import sys
 import threading
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -542,3 +543,16 @@ def test_ctrl_c_right_after_a_fork_leaves_no_copy_drawing(
     assert len(forks) == 1 and not _alive(forks[0])
     time.sleep(0.2)
     assert not staged[0].exists() and list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="copies are forked on Linux only")
+def test_a_copy_s_warnings_reach_this_process(scenario, tmp_path, monkeypatch, forks):
+    # matplotlib's warnings, say: a caller that records its warnings sees them as if
+    # the figures were drawn here, though a forked copy drew them.
+    _in_copies_only(monkeypatch, lambda: warnings.warn("drawn aside", UserWarning, stacklevel=1))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        _compare(scenario, tmp_path / "cmp")
+    assert len(forks) == 2
+    aside = [w for w in caught if str(w.message) == "drawn aside"]
+    assert len(aside) == 2 and all(w.category is UserWarning for w in aside)

@@ -264,6 +264,7 @@ class FiguresAside:
                 stacklevel=4,
             )
             return None
+        _names(answer)  # the copy's warnings, issued here as if this process drew
         self._drawn[key] = folder
         return folder
 
@@ -453,8 +454,8 @@ def _warm_up() -> None:
 
 def _fork_drawing(draw: Callable[[], list[str]]) -> tuple[int, int]:
     """Run ``draw`` in a forked copy of this process: the copy's pid, and the pipe on
-    which it answers with the JSON list of the names ``draw`` returned, or with ``!``
-    and its error."""
+    which it answers, in JSON, with the names ``draw`` returned and the warnings it
+    raised (:func:`_names` reads them), or with ``!`` and its error."""
     read, write = os.pipe()
     try:
         pid = os.fork()
@@ -468,7 +469,16 @@ def _fork_drawing(draw: Callable[[], list[str]]) -> tuple[int, int]:
             # Ctrl-C is for the process that forked this one: it stops its copies.
             signal.signal(signal.SIGINT, signal.SIG_DFL)
             os.close(read)
-            os.write(write, json.dumps(draw()).encode())
+            # Recorded (through this process's filters) for the forking process to issue
+            # again: printed here, a caller's own record of them would miss them.
+            with warnings.catch_warnings(record=True) as caught:
+                names = draw()
+            raised = [
+                [w.category.__module__, w.category.__qualname__, str(w.message), w.filename,
+                 w.lineno]
+                for w in caught
+            ]  # fmt: skip
+            os.write(write, json.dumps({"names": names, "warnings": raised}).encode())
             code = 0
         # os._exit below would drop the traceback, which stderr keeps.
         except BaseException as exc:
@@ -480,6 +490,25 @@ def _fork_drawing(draw: Callable[[], list[str]]) -> tuple[int, int]:
             os._exit(code)
     os.close(write)
     return pid, read
+
+
+# The registry of the warnings issued again from copies: each once per place, as where
+# they were raised (the "default" action), however many copies raised it.
+_REGISTRY: dict[str | tuple[str, type[Warning], int], int] = {}
+
+
+def _names(answer: bytes) -> list[str]:
+    """The names in the answer of a copy of :func:`_fork_drawing`, its warnings issued
+    again in this process."""
+    got = json.loads(answer)
+    for module, name, message, filename, lineno in got["warnings"]:
+        found: object = sys.modules.get(module)
+        for part in name.split("."):
+            found = getattr(found, part, None)
+        # UserWarning for a category this process has not imported.
+        category = found if isinstance(found, type) and issubclass(found, Warning) else UserWarning
+        warnings.warn_explicit(message, category, filename, lineno, registry=_REGISTRY)
+    return list(got["names"])
 
 
 def _failure(status: int, answer: bytes) -> str | None:
@@ -509,7 +538,7 @@ def _draw(result: SearchResult, folder: Path, standard: NDArray[np.int32] | None
     why = _failure(os.waitpid(pid, 0)[1], theirs)
     if why is not None:
         raise RuntimeError(f"the second drawing process failed: {why}")
-    done = set(mine) | set(json.loads(theirs))
+    done = set(mine) | set(_names(theirs))
     return [n for n in FIGURES if n in done]
 
 
