@@ -77,6 +77,7 @@ def others_best(
                 ey = ay[iy] - pos[j, 1]
                 bs[j] = ex * ex + ey * ey
             lo = np.uint64((ix * ny + iy) * nz)
+            least = math.inf
             for iz in range(nz):
                 k = lo + np.uint64(iz)
                 inside = (not has_mask) or mask1[k] != 0
@@ -93,9 +94,7 @@ def others_best(
                     bar[k] = -math.inf
                     kept[k] = 0.0
                 t[iz] = kept[k]
-            least = math.inf
-            for iz in range(nz):
-                least = min(least, bar[lo + np.uint64(iz)])
+                least = min(least, bar[k])
             row_bar[ix * ny + iy] = least
             row_base[ix * ny + iy] = _row_total(t, nz)
 
@@ -112,7 +111,7 @@ def score_moves(ax, ay, az, rho, bar, kept, row_bar, row_base, a, b, reach, cand
     reaches none of its cells, takes none of them: the row adds its base sum, the very
     number its cells would have added.
 
-    Row by row, every candidate in turn, so that a row of the four fields stays in the
+    Row by row, every candidate in turn, so that a row of the three fields stays in the
     first-level cache for all of them. As in the kernel's row loops: unsigned offsets
     (numba's negative-index wraparound keeps a loop from vectorizing), every operand
     loaded before a selection; and four running sums, in a fixed order, instead of one
