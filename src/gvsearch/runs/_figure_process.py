@@ -163,9 +163,9 @@ class FiguresAside:
         self.enabled = sys.platform == "linux" and not _switched_off()
         self._staging: Path | None = None
         # id(result) -> (the copy's pid, the pipe it answers on, its folder); then the
-        # folders whose figures are drawn.
+        # folders whose figures are drawn, and the names of those figures.
         self._drawing: dict[int, tuple[int, int, Path]] = {}
-        self._drawn: dict[int, Path] = {}
+        self._drawn: dict[int, tuple[Path, list[str]]] = {}
 
     def __enter__(self) -> FiguresAside:
         return self
@@ -228,9 +228,9 @@ class FiguresAside:
             stacklevel=3,
         )
 
-    def _collect(self, result: SearchResult) -> Path | None:
-        """The folder of ``result``'s figures once its copy is done, or None (and why,
-        in a warning) where none drew them."""
+    def _collect(self, result: SearchResult) -> tuple[Path, list[str]] | None:
+        """The folder of ``result``'s figures and their names once its copy is done, or
+        None (and why, in a warning) where none drew them."""
         key = id(result)
         if key in self._drawn:
             return self._drawn[key]
@@ -264,9 +264,9 @@ class FiguresAside:
                 stacklevel=4,
             )
             return None
-        _names(answer)  # the copy's warnings, issued here as if this process drew
-        self._drawn[key] = folder
-        return folder
+        # The copy's warnings are issued here, as if this process drew.
+        self._drawn[key] = (folder, _names(answer))
+        return self._drawn[key]
 
     @contextlib.contextmanager
     def drawer(self, result: SearchResult, folder: str | os.PathLike[str]) -> Iterator[None]:
@@ -279,8 +279,9 @@ class FiguresAside:
 
             write_figures(result, folder)
             return
-        for name in sorted(os.listdir(drawn)):
-            shutil.move(drawn / name, Path(folder) / name)
+        own, names = drawn
+        for name in names:
+            shutil.move(own / name, Path(folder) / name)
 
 
 @contextlib.contextmanager
