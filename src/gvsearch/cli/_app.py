@@ -686,6 +686,9 @@ def compare(
     """Run HSDS, HCDS and the baselines (lawnmower, expanding square, random walk,
     greedy) on the same team, speeds and horizon; write compare.csv, compare.png,
     compare.md and one run folder per strategy into OUT.
+
+    Each run's figures are drawn by a copy of this process while the next runs compute
+    (Linux; set GVSEARCH_FIGURE_PROCESS=0 to draw them in this one).
     """
     from ..scenarios._scenario import ScenarioError
     from ..studies._compare import compare as run_compare
