@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 import tomli_w
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 import gvsearch as gv
@@ -209,6 +209,10 @@ def _mutate(doc, path, value):
         ),
     )
 )
+# A strategy's name or params of the wrong type once raised TypeError from the model's
+# own preprocessing, before any validator could name the key.
+@example(doc={"strategy": {"name": []}})
+@example(doc={"strategy": {"name": "hcds", "params": [1]}})
 def test_loader_returns_a_scenario_or_its_own_error(tmp_path_factory, doc):
     path = tmp_path_factory.mktemp("fuzz") / "s.toml"
     try:

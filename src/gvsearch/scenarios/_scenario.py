@@ -447,7 +447,11 @@ class StrategySpec(_Model):
     @model_validator(mode="before")
     @classmethod
     def _split_params(cls, data: Any) -> Any:
-        if not isinstance(data, dict) or data.get("name") not in STRATEGIES:
+        # Anything else is left to the field validators, which name the key and value.
+        if not isinstance(data, dict):
+            return data
+        name, params = data.get("name"), data.get("params", {})
+        if not isinstance(name, str) or name not in STRATEGIES or not isinstance(params, dict):
             return data
         own = {f.name for f in dataclasses.fields(STRATEGIES[data["name"]])}  # type: ignore[arg-type]
         data = dict(data)
