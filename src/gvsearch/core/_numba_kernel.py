@@ -45,6 +45,7 @@ from concurrent.futures import Future
 from typing import Any
 
 import numba
+import numba.core.compiler
 import numpy as np
 from llvmlite import ir
 from numba import types
@@ -66,6 +67,23 @@ def _inner(**options: Any) -> Any:
     wrappers that let Python and C call them, each compiles in about two thirds of the
     time (1 s of a machine's first run). numba's type hints omit these two options."""
     return numba.njit(cache=True, no_cpython_wrapper=True, no_cfunc_wrapper=True, **options)  # type: ignore[call-overload]
+
+
+class _NoAlias(numba.core.compiler.Compiler):
+    """numba's compiler with its ``noalias`` flag: every pointer argument of the
+    compiled function is LLVM ``noalias``, so that the vectorized loops need no run-time
+    test that their arrays do not overlap (two compares per pair of arrays, at each
+    entry of each loop: 9 % of a pass, most of it on short rows).
+
+    Only for functions that never get, as two arguments, arrays that share memory where
+    either is written. numba sets the same flag for its own parallel loops where it has
+    proven that.
+    """
+
+    def __init__(self, typingctx, targetctx, library, args, return_type, flags, locals):
+        flags = flags.copy()
+        flags.noalias = True
+        super().__init__(typingctx, targetctx, library, args, return_type, flags, locals)
 
 
 @intrinsic
@@ -322,7 +340,9 @@ def _label(agent, own, inside):
     return np.int32(agent) if own else other
 
 
-@_inner(fastmath={"reassoc"})
+# noalias (_NoAlias): _sweep hands _tile distinct arrays, the stand-ins and sinks its own,
+# and the adapter never the density as the new density (Workspace.phi_out).
+@_inner(fastmath={"reassoc"}, pipeline_class=_NoAlias)
 def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, qx, qy, az, bz0, c_agent, c_mode,
           c_base, c_eb, pos, kind, pa, pb, r2max, erow, phi, labels, value, phi_out, mask,
           want_moments, do_search, has_mask, best, slot, fval, w, fe, s0, s1,
