@@ -1,5 +1,6 @@
 """The fused numba kernel against the numpy reference, on randomized scenarios."""
 
+import functools
 import os
 import signal
 import subprocess
@@ -8,7 +9,7 @@ import time
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 import gvsearch as gv
@@ -149,6 +150,8 @@ def test_mixed_teams_rank_near_ties_alike():
     length=st.floats(0, 10),
     same_b=st.booleans(),
 )
+# A concave difference that peaks above zero inside the row, below zero at both ends.
+@example(a=(-1.5, -2.0), b=(2.0, 1.0), r=(0, 0), c=(0, 0), lo=-2.0, length=4.0, same_b=False)
 def test_a_dominated_row_candidate_loses_every_cell(a, b, r, c, lo, length, same_b):
     """_dominated may drop agent j only if its score is below agent k's everywhere on the
     row, as the kernel computes both; and where j is far below (beyond the margin and its
@@ -169,6 +172,64 @@ def test_a_dominated_row_candidate_loses_every_cell(a, b, r, c, lo, length, same
     size = abs(a[0]) + abs(a[1]) + (bj + bk) * (max(r) + far * far)
     if np.max(sj - sk) < -(1e-6 * size + 1e-290) and bj <= bk:
         assert dominated
+
+
+@functools.cache
+def _box_candidates():
+    # Compiled once: _candidates has no wrapper for Python to call it through.
+    import numba
+
+    from gvsearch.core._numba_kernel import _candidates
+
+    @numba.njit
+    def candidates(n, box, pos, kind, pa, pb, r2max, out):
+        src = np.arange(n)
+        return _candidates(src, n, box, pos, kind, pa, pb, r2max, True, True, out, np.empty(n))
+
+    return candidates
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    n=st.integers(2, 8),
+    family=st.sampled_from(["gaussian", "quadratic", "mixed"]),
+    ndim=st.sampled_from([2, 3]),
+    reach=st.booleans(),
+)
+def test_a_box_dominated_candidate_loses_every_cell(seed, n, family, ndim, reach):
+    """_candidates, the narrowing of a block's and a tile's agents (by bounds, then by
+    dominance), drops an agent only where one it keeps scores strictly higher at every
+    point of the box that the dropped one reaches, as the kernel scores them (-r^2, or
+    log f); with equal sensors, an agent far behind another is dropped."""
+    from gvsearch.core._sensors import KIND_GAUSSIAN, KIND_QUADRATIC
+
+    rng = np.random.default_rng(seed)
+    lo = rng.uniform(-5.0, 5.0, 3)
+    hi = lo + rng.uniform(0.0, 2.0, 3)
+    pos = rng.uniform(-8.0, 8.0, (n + 1, 3))
+    pos[n] = pos[0] + 100.0  # far behind agent 0, with agent 0's sensor
+    if ndim == 2:  # the kernel's padded axis
+        lo[0] = hi[0] = pos[:, 0] = 0.0
+    kinds = {"gaussian": [KIND_GAUSSIAN], "quadratic": [KIND_QUADRATIC]}
+    kind = rng.choice(kinds.get(family, [KIND_GAUSSIAN, KIND_QUADRATIC]), n + 1)
+    pa, pb = np.log(rng.uniform(0.1, 1.0, n + 1)), rng.uniform(0.01, 5.0, n + 1)
+    r2max = rng.uniform(10.0, 400.0, n + 1) if reach else np.full(n + 1, np.inf)
+    kind[n], pa[n], pb[n], r2max[n] = kind[0], pa[0], pb[0], np.inf
+    box = np.column_stack([lo, hi]).ravel()
+    idx = np.empty(n + 1, dtype=np.int64)
+    kept = idx[: _box_candidates()(n + 1, box, pos, kind, pa, pb, r2max, idx)]
+    assert np.all(np.diff(kept) > 0)  # in index order
+    axes = [np.unique(np.concatenate([np.linspace(a, b, 9), [a, b]])) for a, b in zip(lo, hi)]
+    points = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    r2 = ((points[None] - pos[:, None]) ** 2).sum(axis=2)
+    quadratic = (kind == KIND_QUADRATIC)[:, None]
+    score = np.where(quadratic, -r2, pa[:, None] - pb[:, None] * r2)
+    score = np.where(r2 <= r2max[:, None], score, -np.inf)
+    for j in np.setdiff1d(np.arange(n + 1), kept):
+        assert np.all((score[kept].max(axis=0) > score[j]) | (score[j] == -np.inf))
+    if family == "quadratic" and np.any(r2[:n].max(axis=1) <= r2max[:n]):
+        assert n not in kept  # another agent reaches the whole box, far ahead of it
 
 
 @pytest.mark.parametrize("ndim", [2, 3])

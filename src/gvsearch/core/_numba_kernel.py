@@ -18,6 +18,8 @@ The unit of work is a row of a tile along the grid's contiguous axis. Each tile'
 candidates are narrowed per row, by the same bounds and then by dominance: along a row
 each agent's score is a quadratic in the row coordinate, and an agent that another
 beats on the whole row, by a margin above rounding, is dropped (:func:`_dominated`).
+Blocks and tiles are narrowed alike, by the agent with the best score guaranteed on
+them (:func:`_candidates`).
 A row with one candidate is labelled, valued, searched and summed in one loop, a row
 with several ranks them in SIMD loops and then sums each candidate's cells. The exact
 part (candidates, distances along the row's fixed axes) runs in :func:`_sweep`;
@@ -122,19 +124,65 @@ def _score(kind, a, b, r2, log_space):
     return math.exp(a - b * r2)
 
 
+# The relative size of the margin by which _dominated asks one score to stay below
+# another: far above the rounding of a few operations (about 1e-15), far below any
+# difference that decides a label.
+_DOMINANCE_MARGIN = 1e-12
+# ... and an absolute floor under it: where the scores are subnormal (quadratic sensors
+# on a grid of 1e-160 cells) rounding is absolute, up to 2^-1075 an operation, and the
+# relative margin underflows to zero.
+_DOMINANCE_FLOOR = 1e-300
+
+
+# error_model="numpy" here and in _candidates: a division that cannot raise leaves
+# numba no error path on which to release _candidates' array arguments, so that it
+# counts no references to them (it did, atomically, on every call).
+@_inner(error_model="numpy")
+def _axis_upper(bj, cj, bk, ck, lo, hi):
+    """An upper bound of ``g(t) = bk (t - ck)^2 - bj (t - cj)^2`` over ``[lo, hi]``, and
+    the magnitude of the terms it involves.
+
+    Where ``g`` is convex (``bk >= bj``) its maximum is at an end; where it is concave,
+    the tangent at the (clamped) vertex bounds it from above, which stays an upper bound
+    however inexact the vertex is.
+    """
+    fj = max(abs(lo - cj), abs(hi - cj))
+    fk = max(abs(lo - ck), abs(hi - ck))
+    size = bj * fj * fj + bk * fk * fk
+    if bk >= bj:
+        g_lo = bk * (lo - ck) ** 2 - bj * (lo - cj) ** 2
+        g_hi = bk * (hi - ck) ** 2 - bj * (hi - cj) ** 2
+        return max(g_lo, g_hi), size
+    m = min(max((bj * cj - bk * ck) / (bj - bk), lo), hi)
+    slope = 2.0 * (bk * (m - ck) - bj * (m - cj))
+    g_m = bk * (m - ck) ** 2 - bj * (m - cj) ** 2
+    return g_m + max(slope * (lo - m), slope * (hi - m)), size + abs(slope) * (hi - lo)
+
+
+@numba.njit(cache=True, inline="always")
+def _beaten(upper, size):
+    # The margin is relative to the magnitude of every term involved, so that the
+    # rounding of these expressions and of the kernel's own scores cannot turn the
+    # strict comparison around: a dominated agent loses every cell to the other.
+    return upper < -(_DOMINANCE_MARGIN * size + _DOMINANCE_FLOOR)
+
+
 # Not inlined: it runs once per tile, not per cell, and inlining its two call sites
 # costs a quarter of the first-run compile time for no measurable speed.
-@_inner()
-def _candidates(src, n_src, box, pos, kind, pa, pb, r2max, log_space, out_idx, ub):
+@_inner(error_model="numpy")
+def _candidates(src, n_src, box, pos, kind, pa, pb, r2max, log_space, narrow, out_idx, ub):
     """Agents of ``src[:n_src]`` that can win some cell of ``box``.
 
     ``box`` holds the cell-centre extent (x0, x1, y0, y1, z0, z1). An agent is kept when
     its node function at the box's nearest point reaches the best value some agent is
-    guaranteed at the box's farthest point. Returns the count; ``out_idx`` (which must
-    not alias ``src``) receives the survivors in index order. ``ub`` is scratch space
-    for the upper bounds, at least ``n_src`` long.
+    guaranteed at the box's farthest point; with ``narrow`` (scores of the form ``a - b
+    r^2``: see _sweep), and unless that agent beats it on the whole box by a margin
+    (see _dominated). Returns the count; ``out_idx`` (which must not alias ``src``)
+    receives the survivors in index order. ``ub`` is scratch space for the upper
+    bounds, at least ``n_src`` long.
     """
     best_lb = _NEG_INF
+    ref = -1
     for m in range(n_src):
         j = src[m]
         px = pos[j, 0]
@@ -156,12 +204,31 @@ def _candidates(src, n_src, box, pos, kind, pa, pb, r2max, log_space, out_idx, u
             lb = _score(kind[j], pa[j], pb[j], dmax2, log_space)
             if lb > best_lb:
                 best_lb = lb
+                ref = j
+    narrow &= ref >= 0
+    ref = max(ref, 0)
+    # The agent with the best guaranteed score, as the dominance tests write scores.
+    qk = kind[ref] == KIND_QUADRATIC
+    ak = 0.0 if qk else pa[ref]
+    bk = 1.0 if qk else pb[ref]
     n = 0
     for m in range(n_src):
         u = ub[m]
-        if u != _NEG_INF and u >= best_lb:
-            out_idx[n] = src[m]
-            n += 1
+        if not (u != _NEG_INF and u >= best_lb):
+            continue
+        j = src[m]
+        if narrow and j != ref:
+            # Its score's excess over the reference's, axis by axis (_axis_upper).
+            quadratic = kind[j] == KIND_QUADRATIC
+            aj = 0.0 if quadratic else pa[j]
+            bj = 1.0 if quadratic else pb[j]
+            gx, sx = _axis_upper(bj, pos[j, 0], bk, pos[ref, 0], box[0], box[1])
+            gy, sy = _axis_upper(bj, pos[j, 1], bk, pos[ref, 1], box[2], box[3])
+            gz, sz = _axis_upper(bj, pos[j, 2], bk, pos[ref, 2], box[4], box[5])
+            if _beaten((aj - ak) + (gx + gy + gz), abs(aj) + abs(ak) + (sx + sy + sz)):
+                continue
+        out_idx[n] = j
+        n += 1
     return n
 
 
@@ -191,8 +258,9 @@ def _row_candidates(
         dmax2 = fixed + zf2[m]
         if dmax2 <= r2max[j]:
             best_lb = max(best_lb, _score(kind[j], pa[j], pb[j], dmax2, log_space))
-    # The same survivor loop as _candidates', on purpose: moved into a shared helper it
-    # made numba count references to each array argument here, atomically, every row.
+    # _candidates' survivor loop, without its dominance test (the rows have their own,
+    # in _sweep), written out on purpose: moved into a shared helper it made numba
+    # count references to each array argument here, atomically, every row.
     n = 0
     for m in range(n_src):
         u = ub[m]
@@ -202,42 +270,17 @@ def _row_candidates(
     return n
 
 
-# The relative size of the margin by which _dominated asks one score to stay below
-# another: far above the rounding of a few operations (about 1e-15), far below any
-# difference that decides a label.
-_DOMINANCE_MARGIN = 1e-12
-# ... and an absolute floor under it: where the scores are subnormal (quadratic sensors
-# on a grid of 1e-160 cells) rounding is absolute, up to 2^-1075 an operation, and the
-# relative margin underflows to zero.
-_DOMINANCE_FLOOR = 1e-300
-
-
 @numba.njit(cache=True, inline="always")
 def _dominated(aj, bj, rj, cj, ak, bk, rk, ck, lo, hi):
     """Whether score ``s_j(z) = aj - bj (rj + (z - cj)^2)`` stays below ``s_k`` by a
     margin for every ``z`` in ``[lo, hi]``, so that agent j can win no cell of the row.
 
-    ``D = s_j - s_k`` is a quadratic in z. Where it is convex (``bk >= bj``) its maximum
-    over the interval is at an end; where it is concave, the tangent at the (clamped)
-    vertex bounds it from above, which stays an upper bound however inexact the vertex
-    is. The margin is relative to the magnitude of every term involved, so that the
-    rounding of these expressions and of the kernel's own scores cannot turn the strict
-    comparison around: a dominated agent would lose every cell of the row to k.
+    ``s_j - s_k`` is the constant ``(aj - bj rj) - (ak - bk rk)`` plus a quadratic in
+    z, bounded by :func:`_axis_upper`.
     """
-    fj = max(abs(lo - cj), abs(hi - cj))
-    fk = max(abs(lo - ck), abs(hi - ck))
-    size = abs(aj) + abs(ak) + bj * (rj + fj * fj) + bk * (rk + fk * fk)
-    if bk >= bj:
-        d_lo = (aj - bj * (rj + (lo - cj) ** 2)) - (ak - bk * (rk + (lo - ck) ** 2))
-        d_hi = (aj - bj * (rj + (hi - cj) ** 2)) - (ak - bk * (rk + (hi - ck) ** 2))
-        upper = max(d_lo, d_hi)
-    else:
-        m = min(max((bj * cj - bk * ck) / (bj - bk), lo), hi)
-        slope = 2.0 * (bk * (m - ck) - bj * (m - cj))
-        d_m = (aj - bj * (rj + (m - cj) ** 2)) - (ak - bk * (rk + (m - ck) ** 2))
-        upper = d_m + max(slope * (lo - m), slope * (hi - m))
-        size += abs(slope) * (hi - lo)
-    return upper < -(_DOMINANCE_MARGIN * size + _DOMINANCE_FLOOR)
+    upper, size = _axis_upper(bj, cj, bk, ck, lo, hi)
+    upper += (aj - bj * rj) - (ak - bk * rk)
+    return _beaten(upper, size + abs(aj) + abs(ak) + bj * rj + bk * rk)
 
 
 @_inner()
@@ -559,8 +602,9 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
     zn2 = np.empty(n_agents)
     zf2 = np.empty(n_agents)
     scores = np.empty((n_agents, 5))
-    # Rows are narrowed by dominance (_dominated) where the ranking compares log f
-    # or -r^2, not where it compares f itself: exp may round distinct scores to one.
+    # Blocks, tiles and rows are narrowed by dominance (_candidates, _dominated)
+    # where the ranking compares log f or -r^2, not where it compares f itself: exp
+    # may round distinct scores to one.
     narrowable = log_space
     if not log_space:
         # A loop, not np.all(kind == ...): two overloads less to compile (0.2 s).
@@ -635,7 +679,9 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
         box[0], box[1] = ax[bx0], ax[bx1 - 1]
         box[2], box[3] = ay[by0], ay[by1 - 1]
         box[4], box[5] = az[bz0], az[bz1 - 1]
-        nb = _candidates(everyone, n_agents, box, pos, kind, pa, pb, r2max, log_space, bidx, ub)
+        nb = _candidates(
+            everyone, n_agents, box, pos, kind, pa, pb, r2max, log_space, narrowable, bidx, ub
+        )
         # Typed int64 from the start: a literal 0 reaching _tile or _grown while numba
         # infers the loop's types compiles a specialization of each for the literal,
         # seconds of a first run for code that never runs.
@@ -659,7 +705,9 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
                     box[0], box[1] = ax[x0], ax[x1 - 1]
                     box[2], box[3] = ay[y0], ay[y1 - 1]
                     box[4], box[5] = az[z0], az[z1 - 1]
-                    nt = _candidates(bidx, nb, box, pos, kind, pa, pb, r2max, log_space, tidx, ub)
+                    nt = _candidates(
+                        bidx, nb, box, pos, kind, pa, pb, r2max, log_space, narrowable, tidx, ub
+                    )
                     if nt == 0 and not check_mask:
                         _fill(fields, do_search, unreached, x0, x1, y0, y1, z0, z1)
                         continue
