@@ -124,6 +124,10 @@ def _score(kind, a, b, r2, log_space):
     return math.exp(a - b * r2)
 
 
+# Rows shorter than this keep their candidates without the dominance tests: on 3-D's
+# rows of 16 cells, whose tiles are narrowed already, the tests cost more than the
+# ranking they save (one thread: 47 -> 45 ms); on 2-D's rows of 32 they still pay.
+_NARROW_MIN_ROW = 32
 # The relative size of the margin by which _dominated asks one score to stay below
 # another: far above the rounding of a few operations (about 1e-15), far below any
 # difference that decides a label.
@@ -712,6 +716,7 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
                         _fill(fields, do_search, unreached, x0, x1, y0, y1, z0, z1)
                         continue
                     zt = (z0 - bz0) // tile[2]  # the tile's column in its block's erow
+                    narrow_rows = narrowable and z1 - z0 >= _NARROW_MIN_ROW
                     for m in range(nt):
                         j = tidx[m]
                         px, py, pz = pos[j, 0], pos[j, 1], pos[j, 2]
@@ -743,7 +748,7 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
                                     tidx, nt, ax[ix], ay[iy], zn2, zf2, pos, kind, pa, pb,
                                     r2max, log_space, ridx, ub,
                                 )  # fmt: skip
-                                if nr > 1 and narrowable:
+                                if nr > 1 and narrow_rows:
                                     # The bounds above compare one agent's value at the
                                     # row's nearest point with another's at its farthest,
                                     # which keeps many agents that win no cell: drop those
