@@ -134,6 +134,14 @@ def numba_pass(
         if mask is None
         else _read_only(np.asarray(mask, dtype=np.bool_).view(np.uint8), g.shape3)
     )
+    # The kernel's row loops are compiled noalias (_numba_kernel._NoAlias): what they
+    # read must not share memory with what they write. A caller may hand in the
+    # workspace's own output (the values of the last pass as a density, say): read a
+    # copy then. The new density is never the old one (Workspace.phi_out).
+    if phi is not None:
+        phi3 = _apart(phi3, g.labels, g.value)
+    if mask is not None:
+        mask3 = _apart(mask3, g.labels, g.value, phi_out)
     fields = (phi3, g.labels, g.value, phi_out, mask3)
     flags = (team.log_space, has_phi, searching, mask is not None)
     if g.serial:
@@ -156,6 +164,13 @@ def numba_pass(
         )
     out_phi = phi_out.reshape(grid.shape) if searching else phi
     return ws.labels, ws.value, out_phi, s0, s1[:, 3 - d :], float(h_sum), h_agent
+
+
+def _apart(a: NDArray, *written: NDArray) -> NDArray:
+    # ``a`` itself, or a read-only copy where it may share memory with one of ``written``.
+    if any(np.may_share_memory(a, w) for w in written):
+        return _read_only(a.copy(), a.shape)
+    return a
 
 
 @lru_cache(maxsize=1)
