@@ -182,9 +182,11 @@ def _box_candidates():
     from gvsearch.core._numba_kernel import _candidates
 
     @numba.njit
-    def candidates(n, box, pos, kind, pa, pb, r2max, out):
+    def candidates(n, box, pos, kind, pa, pb, r2max, log_space, out):
         src = np.arange(n)
-        return _candidates(src, n, box, pos, kind, pa, pb, r2max, True, True, out, np.empty(n))
+        return _candidates(
+            src, n, box, pos, kind, pa, pb, r2max, log_space, True, out, np.empty(n)
+        )
 
     return candidates
 
@@ -218,7 +220,7 @@ def test_a_box_dominated_candidate_loses_every_cell(seed, n, family, ndim, reach
     kind[n], pa[n], pb[n], r2max[n] = kind[0], pa[0], pb[0], np.inf
     box = np.column_stack([lo, hi]).ravel()
     idx = np.empty(n + 1, dtype=np.int64)
-    kept = idx[: _box_candidates()(n + 1, box, pos, kind, pa, pb, r2max, idx)]
+    kept = idx[: _box_candidates()(n + 1, box, pos, kind, pa, pb, r2max, True, idx)]
     assert np.all(np.diff(kept) > 0)  # in index order
     axes = [np.unique(np.concatenate([np.linspace(a, b, 9), [a, b]])) for a, b in zip(lo, hi)]
     points = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)

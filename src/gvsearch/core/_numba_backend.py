@@ -137,9 +137,12 @@ def numba_pass(
     # The kernel's row loops are compiled noalias (_numba_kernel._NoAlias): what they
     # read must not share memory with what they write. A caller may hand in the
     # workspace's own output (the values of the last pass as a density, say): read a
-    # copy then. The new density is never the old one (Workspace.phi_out).
+    # copy then, which is also the density the result reports. The new density is
+    # never the old one (Workspace.phi_out).
     if phi is not None:
-        phi3 = _apart(phi3, g.labels, g.value)
+        read = _apart(phi3, g.labels, g.value)
+        if read is not phi3:
+            phi3, phi = read, read.reshape(grid.shape)
     if mask is not None:
         mask3 = _apart(mask3, g.labels, g.value, phi_out)
     fields = (phi3, g.labels, g.value, phi_out, mask3)
