@@ -210,6 +210,8 @@ def _candidates(src, n_src, box, pos, kind, pa, pb, r2max, log_space, narrow, ou
                 best_lb = lb
                 ref = j
     narrow &= ref >= 0
+    # Read unconditionally (a branch here brought back numba's reference counts), agent
+    # 0 where none reaches the whole box: a pass has one agent at least (check_positions).
     ref = max(ref, 0)
     # The agent with the best guaranteed score, as the dominance tests write scores.
     qk = kind[ref] == KIND_QUADRATIC
