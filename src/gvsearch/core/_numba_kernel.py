@@ -389,8 +389,9 @@ def _label(agent, own, inside):
     return np.int32(agent) if own else other
 
 
-# noalias (_NoAlias): _sweep hands _tile distinct arrays, the stand-ins and sinks its own,
-# and the adapter never the density as the new density (Workspace.phi_out).
+# noalias (_NoAlias): _sweep hands _tile distinct arrays, the stand-ins and sinks its own;
+# the adapter never passes the density as the new density (Workspace.phi_out), and reads
+# a copy of a density or mask that shares memory with what the pass writes.
 @_inner(fastmath={"reassoc"}, pipeline_class=_NoAlias)
 def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, qx, qy, az, bz0, c_agent, c_mode,
           c_base, c_eb, pos, kind, pa, pb, r2max, erow, phi, labels, value, phi_out, mask,
