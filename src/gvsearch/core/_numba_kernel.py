@@ -179,8 +179,9 @@ def _candidates(src, n_src, box, pos, kind, pa, pb, r2max, log_space, narrow, ou
 
     ``box`` holds the cell-centre extent (x0, x1, y0, y1, z0, z1). An agent is kept when
     its node function at the box's nearest point reaches the best value some agent is
-    guaranteed at the box's farthest point; with ``narrow`` (scores of the form ``a - b
-    r^2``: see _sweep), and unless that agent beats it on the whole box by a margin
+    guaranteed at the box's farthest point. With ``narrow`` (scores of the form ``a - b
+    r^2``: see _sweep) it must also escape dominance: the agent of that best guaranteed
+    value, which reaches the whole box, must not beat it on the whole box by a margin
     (see _dominated). Returns the count; ``out_idx`` (which must not alias ``src``)
     receives the survivors in index order. ``ub`` is scratch space for the upper
     bounds, at least ``n_src`` long.
