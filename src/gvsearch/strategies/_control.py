@@ -42,11 +42,11 @@ def cap_speed(u: NDArray[np.float64], vmax: NDArray[np.float64]) -> NDArray[np.f
     # np.linalg.norm's own expression, without its Python layer (a few microseconds of
     # every step of a learning environment).
     speed = np.sqrt((u * u).sum(axis=1))
-    over = speed > vmax
-    if not over.any():
+    if (speed <= vmax).all():
         return u
-    scale = np.where(over, vmax / np.where(speed > 0, speed, 1.0), 1.0)
-    return u * scale[:, None]
+    # vmax / speed where over the limit, vmax / vmax = 1 exactly elsewhere (vmax > 0):
+    # the same numbers as selecting, in two operations fewer.
+    return u * (vmax / np.maximum(speed, vmax))[:, None]
 
 
 class ControlLaw(ABC):
