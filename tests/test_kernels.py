@@ -363,6 +363,93 @@ print(len(kernel._sweep.signatures))
     assert out.stdout.split() == ["1"]
 
 
+_LEAVES = {"_tile", "_references", "_row_candidates"}
+
+
+def test_leaves_compiled_apart_serve_the_sweep(tmp_path):
+    """On an empty numba cache the first pass starts a second process that compiles the
+    sweep's largest leaves; a sweep compiled after it loads them instead of compiling
+    them (which it would if their types were not the ones it calls them with); and on
+    the cache it leaves, no such process starts."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
+    start = """
+from gvsearch.core import _numba_backend as backend
+backend._kernel()
+assert backend._apart_process is not None, "no process started on an empty cache"
+print(backend._apart_process.wait(timeout=120))
+"""
+    out = subprocess.run(
+        [sys.executable, "-c", start], env=env, capture_output=True, text=True, check=True
+    )
+    assert out.stdout.split() == ["0"]
+    compile_after = """
+from numba.core import event
+import numpy as np
+import gvsearch as gv
+from gvsearch.core import _numba_backend as backend, config
+
+compiled = []
+
+class Record(event.Listener):
+    def on_start(self, ev):
+        pass
+
+    def on_end(self, ev):
+        compiled.append(ev.data["dispatcher"].py_func.__name__)
+
+event.register("numba:compile", Record())
+config.COMPILE_APART = False
+grid = gv.Grid.square(4.0, 40)
+team = [gv.GaussianSensor(0.8, 1.0), gv.QuadraticSensor()]
+gv.voronoi_pass(grid, [[1.0, 1.0], [3.0, 2.0]], team, grid.uniform())
+backend._compile_apart(backend._kernel())  # the cache is warm now
+assert backend._apart_process is None, "a process started on a warm cache"
+print(" ".join(compiled))
+"""
+    out = subprocess.run(
+        [sys.executable, "-c", compile_after], env=env, capture_output=True, text=True, check=True
+    )
+    names = set(out.stdout.split())
+    assert "_sweep" in names
+    assert not names & _LEAVES, f"compiled again: {sorted(names & _LEAVES)}"
+
+
+def test_no_leaf_process_in_a_pool_or_on_one_core(monkeypatch):
+    import multiprocessing
+    import types
+
+    from gvsearch.core import _numba_backend as backend
+    from gvsearch.core import _numba_kernel as kernel
+
+    started = []
+
+    class Process:
+        def __init__(self, args, **kwargs):
+            started.append((args, kwargs))
+
+    cold = types.SimpleNamespace(
+        __file__=kernel.__file__,
+        _tile=types.SimpleNamespace(
+            _cache=types.SimpleNamespace(_cache_file=types.SimpleNamespace(_load_index=dict))
+        ),
+    )
+    monkeypatch.setattr(backend.subprocess, "Popen", Process)
+    monkeypatch.setattr(backend.atexit, "register", lambda fn, *args: None)
+    monkeypatch.setattr(backend, "_apart_process", None)
+    monkeypatch.setattr(backend, "_cores", lambda: 1)
+    backend._compile_apart(cold)
+    monkeypatch.setattr(backend, "_cores", lambda: 2)
+    monkeypatch.setattr(multiprocessing, "parent_process", lambda: object())
+    backend._compile_apart(cold)
+    assert started == []
+    monkeypatch.setattr(multiprocessing, "parent_process", lambda: None)
+    backend._compile_apart(cold)
+    ((args, kwargs),) = started
+    assert "compile_leaves()" in args[-1]
+    src = os.path.dirname(os.path.dirname(os.path.dirname(kernel.__file__)))
+    assert kwargs["env"]["PYTHONPATH"].split(os.pathsep)[0] == src
+
+
 def _parallel_setup(monkeypatch):
     from gvsearch.core import config
 

@@ -20,6 +20,13 @@ def main() -> None:
     from ..runs._figure_process import start_early, stop_early
 
     start_early(sys.argv[1:])
+    if sys.argv[1:2] == ["run"] and {"--help", "-h"}.isdisjoint(sys.argv):
+        # On a machine's first run a second process compiles part of the kernel
+        # (core._numba_backend): the sooner it starts, the more of it is done by the time
+        # this process's compilation reaches it.
+        from ..core._numba_backend import load_kernel
+
+        load_kernel()
     try:
         from ._app import main as run_app
 

@@ -6,7 +6,13 @@ grids, teams or workspaces; this adapter is the one place that builds them.
 
 from __future__ import annotations
 
+import atexit
+import multiprocessing
+import os
+import subprocess
+import sys
 from functools import lru_cache
+from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
@@ -16,7 +22,7 @@ from ..space._grid import Grid
 from . import config
 from ._team import Team, Workspace
 
-__all__ = ["numba_pass"]
+__all__ = ["load_kernel", "numba_pass"]
 
 
 def _read_only(a: NDArray, shape: tuple[int, ...]) -> NDArray:
@@ -176,9 +182,74 @@ def _apart(a: NDArray, *written: NDArray) -> NDArray:
     return a
 
 
+def load_kernel() -> None:
+    """Import the compiled kernel now, which on a machine's first run starts the second
+    compiling process (:func:`_compile_apart`): for a command that will run passes, at
+    its start."""
+    _kernel()
+
+
 @lru_cache(maxsize=1)
 def _kernel():
     # Imported on the first pass, not with the package: numba compiles or loads it.
     from . import _numba_kernel
 
+    if config.COMPILE_APART:
+        _compile_apart(_numba_kernel)
     return _numba_kernel
+
+
+#: The process compiling the kernel's leaves (_compile_apart), or None.
+_apart_process: subprocess.Popen | None = None
+
+
+def _compile_apart(kernel) -> None:
+    """Where numba's cache does not hold the kernel yet, start a second process that
+    compiles the sweep's largest leaves (``kernel.compile_leaves``) while this one
+    compiles the sweep: numba's cache, safe for processes that write it at once, hands
+    them over. Not in a process of a pool (``gvsearch compare``'s workers), which would
+    start one each, nor where one core would run both."""
+    global _apart_process
+    if _apart_process is not None:
+        return
+    if _cores() < 2 or multiprocessing.parent_process() is not None:
+        return
+    try:
+        # numba's own record of what its cache holds for the row loops: private, so
+        # any failure to read it means "do not start".
+        if kernel._tile._cache._cache_file._load_index():
+            return
+    except Exception:
+        return
+    # The same gvsearch as this process's, whatever sys.path found it by.
+    root = str(Path(kernel.__file__).resolve().parents[2])
+    path = [root, *filter(None, os.environ.get("PYTHONPATH", "").split(os.pathsep))]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(path)}
+    code = "from gvsearch.core._numba_kernel import compile_leaves; compile_leaves()"
+    try:
+        _apart_process = subprocess.Popen(
+            [sys.executable, "-c", code],
+            env=env,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+    except OSError:
+        return
+    atexit.register(_stop_apart, os.getpid())
+
+
+def _cores() -> int:
+    # The cores this process may run on (a container or taskset may allow fewer than
+    # the machine has).
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
+def _stop_apart(owner: int) -> None:
+    # At exit: a compilation not done by now is one this process did itself. Not in a
+    # forked child, whose copy of the process object is not its own.
+    if os.getpid() == owner and _apart_process is not None and _apart_process.poll() is None:
+        _apart_process.kill()
+        _apart_process.wait()

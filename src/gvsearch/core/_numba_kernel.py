@@ -1005,3 +1005,39 @@ def fused_pass_serial(geom, team, fields, flags):
     h_agent = np.zeros((1, n_agents))
     _sweep(0, 1, 1, geom, team, fields, flags, s0, s1, h_sum, h_agent)
     return s0[0], s1[0], h_sum[0], h_agent[0]
+
+
+def _leaf_types() -> dict[str, tuple[types.Type, ...]]:
+    """Argument types of the leaves of :func:`_sweep` that :func:`compile_leaves`
+    compiles: exactly those the sweep calls them with (a test holds the two together;
+    a leaf compiled for other types is compiled again by the sweep, which is only slower).
+
+    The three are the last the sweep's type inference reaches, so a second process has
+    compiled them by the time it does.
+    """
+    i8, f8, b1 = types.int64, types.float64, types.boolean
+
+    def arr(dtype: types.Type, ndim: int = 1, *, readonly: bool = False) -> types.Array:
+        return types.Array(dtype, ndim, "C", readonly=readonly)
+
+    ai, af, af2 = arr(i8), arr(f8), arr(f8, 2)
+    read = arr(f8, readonly=True)  # the axes and the density, read-only to the kernel
+    tile = (
+        (i8, ai, ai, ai, ai, ai, af, af, read, i8, ai, ai, af, af)  # rows and candidates
+        + (af2, ai, af, af, af, af2)  # team (pos, kind, pa, pb, r2max), erow
+        + (read, arr(types.int32), af, af, arr(types.uint8, readonly=True))  # fields
+        + (b1, b1, b1, af2, arr(i8, 2), af2, af, af, af, af2, af)  # flags, scratch, sums
+    )
+    return {
+        "_tile": tile,
+        "_references": (af2, i8, f8, f8),
+        "_row_candidates": (ai, i8, f8, f8, af, af, af2, ai, af, af, af, b1, ai, af),
+    }
+
+
+def compile_leaves() -> None:
+    """Compile :func:`_tile`, :func:`_references` and :func:`_row_candidates` into
+    numba's cache: what a second process does while the first compiles the sweep, on a
+    machine's first run (``_numba_backend``). The sweep, compiling, finds them there."""
+    for name, args in _leaf_types().items():
+        globals()[name].compile(args)

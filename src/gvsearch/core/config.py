@@ -28,3 +28,8 @@ NUM_THREADS: int | None = None
 
 #: Cells per chunk of the numpy reference: bounds its temporaries to a few MiB.
 REFERENCE_CHUNK: int = 1 << 16
+
+#: On a machine's first run (numba's cache without the kernel), compile the kernel's
+#: largest leaves in a second process while this one compiles the rest: about 3 s less
+#: of a 12 s first compilation, on a machine with two cores or more.
+COMPILE_APART: bool = True
