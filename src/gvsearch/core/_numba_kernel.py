@@ -153,13 +153,21 @@ def _axis_upper(bj, cj, bk, ck, lo, hi):
     fj = max(abs(lo - cj), abs(hi - cj))
     fk = max(abs(lo - ck), abs(hi - ck))
     size = bj * fj * fj + bk * fk * fk
+    # Squares written d * d, not d ** 2: numba's d ** 2 is 1.0 * (d * d), the same
+    # number, from an integer power loop it compiles once more for each caller's flags.
     if bk >= bj:
-        g_lo = bk * (lo - ck) ** 2 - bj * (lo - cj) ** 2
-        g_hi = bk * (hi - ck) ** 2 - bj * (hi - cj) ** 2
+        dk = lo - ck
+        dj = lo - cj
+        g_lo = bk * (dk * dk) - bj * (dj * dj)
+        dk = hi - ck
+        dj = hi - cj
+        g_hi = bk * (dk * dk) - bj * (dj * dj)
         return max(g_lo, g_hi), size
     m = min(max((bj * cj - bk * ck) / (bj - bk), lo), hi)
-    slope = 2.0 * (bk * (m - ck) - bj * (m - cj))
-    g_m = bk * (m - ck) ** 2 - bj * (m - cj) ** 2
+    dk = m - ck
+    dj = m - cj
+    slope = 2.0 * (bk * dk - bj * dj)
+    g_m = bk * (dk * dk) - bj * (dj * dj)
     return g_m + max(slope * (lo - m), slope * (hi - m)), size + abs(slope) * (hi - lo)
 
 
@@ -307,7 +315,8 @@ def _references(scores, n, lo, hi):
         for m in range(n):
             r, c = scores[m, 2], scores[m, 3]
             far = max(abs(lo - c), abs(hi - c))
-            s = scores[m, 0] - scores[m, 1] * (r + (z - c) ** 2)
+            d = z - c  # squared d * d, as in _axis_upper
+            s = scores[m, 0] - scores[m, 1] * (r + d * d)
             if r + far * far <= scores[m, 4] and s > best:
                 best = s
                 arg = m
