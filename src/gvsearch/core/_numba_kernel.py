@@ -573,15 +573,21 @@ def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, qx, qy, az, bz0, c_age
     return removed
 
 
+# The four arrays in one call, into new arrays the caller makes: one array at a time,
+# it compiled once for the int64 arrays and once for the float64 ones, each with an
+# np.empty of its own (0.3 s of a first run).
 @_inner()
-def _grown(a, size, used):
-    """``a`` copied into a new array of ``size`` entries (the first ``used`` kept)."""
-    out = np.empty(size, dtype=a.dtype)
+def _grown(agent, mode, base, eb, new_agent, new_mode, new_base, new_eb, used):
+    """The candidate arrays with their first ``used`` entries copied into the new ones,
+    which it returns."""
     # A loop, not ``out[:used] = a[:used]``: slice assignment brings numba's formatted
     # shape-mismatch error, whose string code took 4 s of the kernel's first compilation.
     for i in range(used):
-        out[i] = a[i]
-    return out
+        new_agent[i] = agent[i]
+        new_mode[i] = mode[i]
+        new_base[i] = base[i]
+        new_eb[i] = eb[i]
+    return new_agent, new_mode, new_base, new_eb
 
 
 @numba.njit(cache=True, nogil=True)
@@ -750,10 +756,10 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
                                 erow[j, iz - bz0] = math.exp(-pb[j] * (d * d))
                     if used + (x1 - x0) * (y1 - y0) * max(nt, 1) > cap:
                         cap = 2 * (used + (x1 - x0) * (y1 - y0) * max(nt, 1))
-                        c_agent = _grown(c_agent, cap, used)
-                        c_mode = _grown(c_mode, cap, used)
-                        c_base = _grown(c_base, cap, used)
-                        c_eb = _grown(c_eb, cap, used)
+                        c_agent, c_mode, c_base, c_eb = _grown(
+                            c_agent, c_mode, c_base, c_eb, np.empty(cap, dtype=np.int64),
+                            np.empty(cap, dtype=np.int64), np.empty(cap), np.empty(cap), used,
+                        )  # fmt: skip
                     for ix in range(x0, x1):
                         for iy in range(y0, y1):
                             if nt > 1:
