@@ -52,7 +52,9 @@ import numpy as np
 from llvmlite import ir
 from numba import types
 from numba.core import cgutils
+from numba.core.imputils import impl_ret_borrowed
 from numba.extending import intrinsic
+from numba.np.arrayobj import populate_array
 
 from ._sensors import KIND_GAUSSIAN, KIND_QUADRATIC
 from ._team import OUTSIDE, UNREACHED
@@ -106,6 +108,27 @@ def _prefetch(typingctx, array, index):
         return context.get_dummy_value()
 
     return types.void(array, index), codegen
+
+
+@intrinsic
+def _flat(typingctx, array):
+    """A C-contiguous array as one axis of all its cells, in C order, sharing its memory:
+    ``array.reshape(array.size)`` without the size check, whose numba code (compiled,
+    with its exception path, at each of _sweep's five calls) took 0.2 s of a first run.
+    """
+    if not (isinstance(array, types.Array) and array.layout == "C"):
+        return None
+
+    def codegen(context, builder, signature, args):
+        src = context.make_array(signature.args[0])(context, builder, args[0])
+        out = context.make_array(signature.return_type)(context, builder)
+        populate_array(
+            out, data=src.data, shape=[src.nitems], strides=[src.itemsize],
+            itemsize=src.itemsize, meminfo=src.meminfo,
+        )  # fmt: skip
+        return impl_ret_borrowed(context, builder, signature.return_type, out._getvalue())
+
+    return array.copy(ndim=1)(array), codegen
 
 
 # Rows ahead that _tile prefetches, and the cells per 64-byte cache line it steps by
@@ -677,11 +700,11 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
     # The row loops read phi and the mask and write phi_out unconditionally: without
     # them they use the adapter's stand-ins and a sink of their own, each at least as
     # long as a block along the rows (the longest segment of a row).
-    phi1 = phi.reshape(phi.size)
-    labels1 = labels.reshape(labels.size)
-    value1 = value.reshape(value.size)
-    out1 = phi_out.reshape(phi_out.size) if do_search else np.empty(bz)
-    mask1 = mask.reshape(mask.size)
+    phi1 = _flat(phi)
+    labels1 = _flat(labels)
+    value1 = _flat(value)
+    out1 = _flat(phi_out) if do_search else np.empty(bz)
+    mask1 = _flat(mask)
     # The negative labels typed int64, not literals: one compilation of _fill for both.
     outside, unreached = np.int64(OUTSIDE), np.int64(UNREACHED)
     for b in range(nbx * nby * nbz):
