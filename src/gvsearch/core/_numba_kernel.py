@@ -613,7 +613,8 @@ def _grown(agent, mode, base, eb, new_agent, new_mode, new_base, new_eb, used):
     return new_agent, new_mode, new_base, new_eb
 
 
-@numba.njit(cache=True, nogil=True)
+# No C wrapper (no_cfunc_wrapper): only Python calls it.
+@numba.njit(cache=True, nogil=True, no_cfunc_wrapper=True)  # type: ignore[call-overload]
 def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h, part_ha):
     """Sweep the blocks of chunks ``c0`` to ``c1 - 1`` of ``n_chunks``, chunk ``c``
     holding the blocks ``c, c + n_chunks, ...``; adds into ``part_h[c]`` their sum of
