@@ -69,7 +69,13 @@ _SPLIT_MIN = -700.0
 def _inner(**options: Any) -> Any:
     """``numba.njit`` for the functions that only compiled code calls: without the
     wrappers that let Python and C call them, each compiles in about two thirds of the
-    time (1 s of a machine's first run). numba's type hints omit these two options."""
+    time (1 s of a machine's first run). numba's type hints omit these two options.
+
+    All with numpy's error model (see _axis_upper), even those that do not divide:
+    numba compiles an overload such as ``max`` once for each set of compiler options
+    that calls it, so fewer distinct sets are fewer compilations.
+    """
+    options.setdefault("error_model", "numpy")
     return numba.njit(cache=True, no_cpython_wrapper=True, no_cfunc_wrapper=True, **options)  # type: ignore[call-overload]
 
 
@@ -161,10 +167,10 @@ _DOMINANCE_MARGIN = 1e-12
 _DOMINANCE_FLOOR = 1e-300
 
 
-# error_model="numpy" here and in _candidates: a division that cannot raise leaves
-# numba no error path on which to release _candidates' array arguments, so that it
-# counts no references to them (it did, atomically, on every call).
-@_inner(error_model="numpy")
+# numpy's error model (_inner's) matters here and in _candidates: a division that
+# cannot raise leaves numba no error path on which to release _candidates' array
+# arguments, so that it counts no references to them (it did, atomically, every call).
+@_inner()
 def _axis_upper(bj, cj, bk, ck, lo, hi):
     """An upper bound of ``g(t) = bk (t - ck)^2 - bj (t - cj)^2`` over ``[lo, hi]``, and
     the magnitude of the terms it involves.
@@ -186,7 +192,8 @@ def _axis_upper(bj, cj, bk, ck, lo, hi):
         dj = hi - cj
         g_hi = bk * (dk * dk) - bj * (dj * dj)
         return max(g_lo, g_hi), size
-    m = min(max((bj * cj - bk * ck) / (bj - bk), lo), hi)
+    m = max((bj * cj - bk * ck) / (bj - bk), lo)
+    m = hi if hi < m else m  # min(m, hi) as numba computes it, one compilation less
     dk = m - ck
     dj = m - cj
     slope = 2.0 * (bk * dk - bj * dj)
@@ -204,7 +211,7 @@ def _beaten(upper, size):
 
 # Not inlined: it runs once per tile, not per cell, and inlining its two call sites
 # costs a quarter of the first-run compile time for no measurable speed.
-@_inner(error_model="numpy")
+@_inner()
 def _candidates(src, n_src, box, pos, kind, pa, pb, r2max, log_space, narrow, out_idx, ub):
     """Agents of ``src[:n_src]`` that can win some cell of ``box``.
 
@@ -224,9 +231,12 @@ def _candidates(src, n_src, box, pos, kind, pa, pb, r2max, log_space, narrow, ou
         px = pos[j, 0]
         py = pos[j, 1]
         pz = pos[j, 2]
-        dx = max(box[0] - px, 0.0, px - box[1])
-        dy = max(box[2] - py, 0.0, py - box[3])
-        dz = max(box[4] - pz, 0.0, pz - box[5])
+        # The distance to the box along each axis; max(max(a, 0.0), b), numba's
+        # max(a, 0.0, b), with the two-argument max only: each signature of max is
+        # one more compilation.
+        dx = max(max(box[0] - px, 0.0), px - box[1])
+        dy = max(max(box[2] - py, 0.0), py - box[3])
+        dz = max(max(box[4] - pz, 0.0), pz - box[5])
         dmin2 = dx * dx + dy * dy + dz * dz
         if dmin2 > r2max[j]:
             ub[m] = _NEG_INF
@@ -244,7 +254,8 @@ def _candidates(src, n_src, box, pos, kind, pa, pb, r2max, log_space, narrow, ou
     narrow &= ref >= 0
     # Read unconditionally (a branch here brought back numba's reference counts), agent
     # 0 where none reaches the whole box: a pass has one agent at least (check_positions).
-    ref = max(ref, 0)
+    # max(ref, 0) written out: one compilation of max less.
+    ref = 0 if ref < 0 else ref
     # The agent with the best guaranteed score, as the dominance tests write scores.
     qk = kind[ref] == KIND_QUADRATIC
     ak = 0.0 if qk else pa[ref]
@@ -381,16 +392,25 @@ _LINEAR = 3  # Gaussian in a team that cannot rank in log space: ranked by f = e
 
 @_inner()
 def _tile_mode(kind, log_space, a, b, px, py, pz, box):
-    """How a candidate's node function is evaluated on a tile (see _node)."""
+    """How a candidate's node function is evaluated on a tile (see _node), and its
+    squared distances along the rows to the tile's nearest and farthest cell, as
+    :func:`_candidates` computes them: the same for every row of the tile.
+
+    The distances here, not in _sweep, so that _sweep calls no ``max`` on floats: one
+    compilation less of it, for _sweep's compiler options.
+    """
+    dz = max(max(box[4] - pz, 0.0), pz - box[5])  # see _candidates
+    ez = max(abs(pz - box[4]), abs(box[5] - pz))
+    near = dz * dz
+    far = ez * ez
     if kind == KIND_QUADRATIC:
-        return _QUADRATIC
+        return _QUADRATIC, near, far
     if not log_space:
-        return _LINEAR
+        return _LINEAR, near, far
     # The smallest log f on the tile, at its farthest corner from the agent.
     ex = max(abs(px - box[0]), abs(box[1] - px))
     ey = max(abs(py - box[2]), abs(box[3] - py))
-    ez = max(abs(pz - box[4]), abs(box[5] - pz))
-    return _SPLIT if a - b * (ex * ex + ey * ey + ez * ez) >= _SPLIT_MIN else _LOG
+    return (_SPLIT if a - b * (ex * ex + ey * ey + far) >= _SPLIT_MIN else _LOG), near, far
 
 
 @numba.njit(cache=True, inline="always")
@@ -763,13 +783,9 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
                     for m in range(nt):
                         j = tidx[m]
                         px, py, pz = pos[j, 0], pos[j, 1], pos[j, 2]
-                        mode[j] = _tile_mode(kind[j], log_space, pa[j], pb[j], px, py, pz, box)
-                        # Distances along the rows to the nearest and farthest cell,
-                        # as _candidates computes them: the same for every row.
-                        dz = max(box[4] - pz, 0.0, pz - box[5])
-                        zn2[m] = dz * dz
-                        dz = max(abs(pz - box[4]), abs(box[5] - pz))
-                        zf2[m] = dz * dz
+                        mode[j], zn2[m], zf2[m] = _tile_mode(
+                            kind[j], log_space, pa[j], pb[j], px, py, pz, box
+                        )
                         if mode[j] == _SPLIT and erow_block[j, zt] != b:
                             # The in-row factor of the node function: every row of the
                             # tile has the same in-row offsets, and so has every tile of
