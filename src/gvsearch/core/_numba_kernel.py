@@ -254,8 +254,7 @@ def _candidates(src, n_src, box, pos, kind, pa, pb, r2max, log_space, narrow, ou
     narrow &= ref >= 0
     # Read unconditionally (a branch here brought back numba's reference counts), agent
     # 0 where none reaches the whole box: a pass has one agent at least (check_positions).
-    # max(ref, 0) written out: one compilation of max less.
-    ref = 0 if ref < 0 else ref
+    ref = max(ref, 0)
     # The agent with the best guaranteed score, as the dominance tests write scores.
     qk = kind[ref] == KIND_QUADRATIC
     ak = 0.0 if qk else pa[ref]
@@ -392,25 +391,16 @@ _LINEAR = 3  # Gaussian in a team that cannot rank in log space: ranked by f = e
 
 @_inner()
 def _tile_mode(kind, log_space, a, b, px, py, pz, box):
-    """How a candidate's node function is evaluated on a tile (see _node), and its
-    squared distances along the rows to the tile's nearest and farthest cell, as
-    :func:`_candidates` computes them: the same for every row of the tile.
-
-    The distances here, not in _sweep, so that _sweep calls no ``max`` on floats: one
-    compilation less of it, for _sweep's compiler options.
-    """
-    dz = max(max(box[4] - pz, 0.0), pz - box[5])  # see _candidates
-    ez = max(abs(pz - box[4]), abs(box[5] - pz))
-    near = dz * dz
-    far = ez * ez
+    """How a candidate's node function is evaluated on a tile (see _node)."""
     if kind == KIND_QUADRATIC:
-        return _QUADRATIC, near, far
+        return _QUADRATIC
     if not log_space:
-        return _LINEAR, near, far
+        return _LINEAR
     # The smallest log f on the tile, at its farthest corner from the agent.
     ex = max(abs(px - box[0]), abs(box[1] - px))
     ey = max(abs(py - box[2]), abs(box[3] - py))
-    return (_SPLIT if a - b * (ex * ex + ey * ey + far) >= _SPLIT_MIN else _LOG), near, far
+    ez = max(abs(pz - box[4]), abs(box[5] - pz))
+    return _SPLIT if a - b * (ex * ex + ey * ey + ez * ez) >= _SPLIT_MIN else _LOG
 
 
 @numba.njit(cache=True, inline="always")
@@ -783,9 +773,13 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
                     for m in range(nt):
                         j = tidx[m]
                         px, py, pz = pos[j, 0], pos[j, 1], pos[j, 2]
-                        mode[j], zn2[m], zf2[m] = _tile_mode(
-                            kind[j], log_space, pa[j], pb[j], px, py, pz, box
-                        )
+                        mode[j] = _tile_mode(kind[j], log_space, pa[j], pb[j], px, py, pz, box)
+                        # Distances along the rows to the nearest and farthest cell,
+                        # as _candidates computes them: the same for every row.
+                        dz = max(max(box[4] - pz, 0.0), pz - box[5])  # see _candidates
+                        zn2[m] = dz * dz
+                        dz = max(abs(pz - box[4]), abs(box[5] - pz))
+                        zf2[m] = dz * dz
                         if mode[j] == _SPLIT and erow_block[j, zt] != b:
                             # The in-row factor of the node function: every row of the
                             # tile has the same in-row offsets, and so has every tile of
