@@ -52,7 +52,9 @@ import numpy as np
 from llvmlite import ir
 from numba import types
 from numba.core import cgutils
+from numba.core.imputils import impl_ret_borrowed
 from numba.extending import intrinsic
+from numba.np.arrayobj import populate_array
 
 from ._sensors import KIND_GAUSSIAN, KIND_QUADRATIC
 from ._team import OUTSIDE, UNREACHED
@@ -67,7 +69,13 @@ _SPLIT_MIN = -700.0
 def _inner(**options: Any) -> Any:
     """``numba.njit`` for the functions that only compiled code calls: without the
     wrappers that let Python and C call them, each compiles in about two thirds of the
-    time (1 s of a machine's first run). numba's type hints omit these two options."""
+    time (1 s of a machine's first run). numba's type hints omit these two options.
+
+    All with numpy's error model (see _axis_upper), even those that do not divide:
+    numba compiles an overload such as ``max`` once for each set of compiler options
+    that calls it, so fewer distinct sets are fewer compilations.
+    """
+    options.setdefault("error_model", "numpy")
     return numba.njit(cache=True, no_cpython_wrapper=True, no_cfunc_wrapper=True, **options)  # type: ignore[call-overload]
 
 
@@ -108,6 +116,27 @@ def _prefetch(typingctx, array, index):
     return types.void(array, index), codegen
 
 
+@intrinsic
+def _flat(typingctx, array):
+    """A C-contiguous array as one axis of all its cells, in C order, sharing its memory:
+    ``array.reshape(array.size)`` without the size check, whose numba code (compiled,
+    with its exception path, at each of _sweep's five calls) took 0.2 s of a first run.
+    """
+    if not (isinstance(array, types.Array) and array.layout == "C"):
+        return None
+
+    def codegen(context, builder, signature, args):
+        src = context.make_array(signature.args[0])(context, builder, args[0])
+        out = context.make_array(signature.return_type)(context, builder)
+        populate_array(
+            out, data=src.data, shape=[src.nitems], strides=[src.itemsize],
+            itemsize=src.itemsize, meminfo=src.meminfo,
+        )  # fmt: skip
+        return impl_ret_borrowed(context, builder, signature.return_type, out._getvalue())
+
+    return array.copy(ndim=1)(array), codegen
+
+
 # Rows ahead that _tile prefetches, and the cells per 64-byte cache line it steps by
 # (8 doubles; the int32 labels at the same stride, so each of their lines twice).
 _AHEAD = 4
@@ -138,10 +167,10 @@ _DOMINANCE_MARGIN = 1e-12
 _DOMINANCE_FLOOR = 1e-300
 
 
-# error_model="numpy" here and in _candidates: a division that cannot raise leaves
-# numba no error path on which to release _candidates' array arguments, so that it
-# counts no references to them (it did, atomically, on every call).
-@_inner(error_model="numpy")
+# numpy's error model (_inner's) matters here and in _candidates: a division that
+# cannot raise leaves numba no error path on which to release _candidates' array
+# arguments, so that it counts no references to them (it did, atomically, every call).
+@_inner()
 def _axis_upper(bj, cj, bk, ck, lo, hi):
     """An upper bound of ``g(t) = bk (t - ck)^2 - bj (t - cj)^2`` over ``[lo, hi]``, and
     the magnitude of the terms it involves.
@@ -153,13 +182,22 @@ def _axis_upper(bj, cj, bk, ck, lo, hi):
     fj = max(abs(lo - cj), abs(hi - cj))
     fk = max(abs(lo - ck), abs(hi - ck))
     size = bj * fj * fj + bk * fk * fk
+    # Squares written d * d, not d ** 2: numba's d ** 2 is 1.0 * (d * d), the same
+    # number, from an integer power loop it compiles once more for each caller's flags.
     if bk >= bj:
-        g_lo = bk * (lo - ck) ** 2 - bj * (lo - cj) ** 2
-        g_hi = bk * (hi - ck) ** 2 - bj * (hi - cj) ** 2
+        dk = lo - ck
+        dj = lo - cj
+        g_lo = bk * (dk * dk) - bj * (dj * dj)
+        dk = hi - ck
+        dj = hi - cj
+        g_hi = bk * (dk * dk) - bj * (dj * dj)
         return max(g_lo, g_hi), size
-    m = min(max((bj * cj - bk * ck) / (bj - bk), lo), hi)
-    slope = 2.0 * (bk * (m - ck) - bj * (m - cj))
-    g_m = bk * (m - ck) ** 2 - bj * (m - cj) ** 2
+    m = max((bj * cj - bk * ck) / (bj - bk), lo)
+    m = hi if hi < m else m  # min(m, hi) as numba computes it, one compilation less
+    dk = m - ck
+    dj = m - cj
+    slope = 2.0 * (bk * dk - bj * dj)
+    g_m = bk * (dk * dk) - bj * (dj * dj)
     return g_m + max(slope * (lo - m), slope * (hi - m)), size + abs(slope) * (hi - lo)
 
 
@@ -173,7 +211,7 @@ def _beaten(upper, size):
 
 # Not inlined: it runs once per tile, not per cell, and inlining its two call sites
 # costs a quarter of the first-run compile time for no measurable speed.
-@_inner(error_model="numpy")
+@_inner()
 def _candidates(src, n_src, box, pos, kind, pa, pb, r2max, log_space, narrow, out_idx, ub):
     """Agents of ``src[:n_src]`` that can win some cell of ``box``.
 
@@ -193,9 +231,12 @@ def _candidates(src, n_src, box, pos, kind, pa, pb, r2max, log_space, narrow, ou
         px = pos[j, 0]
         py = pos[j, 1]
         pz = pos[j, 2]
-        dx = max(box[0] - px, 0.0, px - box[1])
-        dy = max(box[2] - py, 0.0, py - box[3])
-        dz = max(box[4] - pz, 0.0, pz - box[5])
+        # The distance to the box along each axis; max(max(a, 0.0), b), numba's
+        # max(a, 0.0, b), with the two-argument max only: each signature of max is
+        # one more compilation.
+        dx = max(max(box[0] - px, 0.0), px - box[1])
+        dy = max(max(box[2] - py, 0.0), py - box[3])
+        dz = max(max(box[4] - pz, 0.0), pz - box[5])
         dmin2 = dx * dx + dy * dy + dz * dz
         if dmin2 > r2max[j]:
             ub[m] = _NEG_INF
@@ -307,7 +348,8 @@ def _references(scores, n, lo, hi):
         for m in range(n):
             r, c = scores[m, 2], scores[m, 3]
             far = max(abs(lo - c), abs(hi - c))
-            s = scores[m, 0] - scores[m, 1] * (r + (z - c) ** 2)
+            d = z - c  # squared d * d, as in _axis_upper
+            s = scores[m, 0] - scores[m, 1] * (r + d * d)
             if r + far * far <= scores[m, 4] and s > best:
                 best = s
                 arg = m
@@ -564,18 +606,25 @@ def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, qx, qy, az, bz0, c_age
     return removed
 
 
+# The four arrays in one call, into new arrays the caller makes: one array at a time,
+# it compiled once for the int64 arrays and once for the float64 ones, each with an
+# np.empty of its own (0.3 s of a first run).
 @_inner()
-def _grown(a, size, used):
-    """``a`` copied into a new array of ``size`` entries (the first ``used`` kept)."""
-    out = np.empty(size, dtype=a.dtype)
+def _grown(agent, mode, base, eb, new_agent, new_mode, new_base, new_eb, used):
+    """The candidate arrays with their first ``used`` entries copied into the new ones,
+    which it returns."""
     # A loop, not ``out[:used] = a[:used]``: slice assignment brings numba's formatted
     # shape-mismatch error, whose string code took 4 s of the kernel's first compilation.
     for i in range(used):
-        out[i] = a[i]
-    return out
+        new_agent[i] = agent[i]
+        new_mode[i] = mode[i]
+        new_base[i] = base[i]
+        new_eb[i] = eb[i]
+    return new_agent, new_mode, new_base, new_eb
 
 
-@numba.njit(cache=True, nogil=True)
+# No C wrapper (no_cfunc_wrapper): only Python calls it.
+@numba.njit(cache=True, nogil=True, no_cfunc_wrapper=True)  # type: ignore[call-overload]
 def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h, part_ha):
     """Sweep the blocks of chunks ``c0`` to ``c1 - 1`` of ``n_chunks``, chunk ``c``
     holding the blocks ``c, c + n_chunks, ...``; adds into ``part_h[c]`` their sum of
@@ -662,11 +711,11 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
     # The row loops read phi and the mask and write phi_out unconditionally: without
     # them they use the adapter's stand-ins and a sink of their own, each at least as
     # long as a block along the rows (the longest segment of a row).
-    phi1 = phi.reshape(phi.size)
-    labels1 = labels.reshape(labels.size)
-    value1 = value.reshape(value.size)
-    out1 = phi_out.reshape(phi_out.size) if do_search else np.empty(bz)
-    mask1 = mask.reshape(mask.size)
+    phi1 = _flat(phi)
+    labels1 = _flat(labels)
+    value1 = _flat(value)
+    out1 = _flat(phi_out) if do_search else np.empty(bz)
+    mask1 = _flat(mask)
     # The negative labels typed int64, not literals: one compilation of _fill for both.
     outside, unreached = np.int64(OUTSIDE), np.int64(UNREACHED)
     for b in range(nbx * nby * nbz):
@@ -727,7 +776,7 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
                         mode[j] = _tile_mode(kind[j], log_space, pa[j], pb[j], px, py, pz, box)
                         # Distances along the rows to the nearest and farthest cell,
                         # as _candidates computes them: the same for every row.
-                        dz = max(box[4] - pz, 0.0, pz - box[5])
+                        dz = max(max(box[4] - pz, 0.0), pz - box[5])  # see _candidates
                         zn2[m] = dz * dz
                         dz = max(abs(pz - box[4]), abs(box[5] - pz))
                         zf2[m] = dz * dz
@@ -741,10 +790,10 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
                                 erow[j, iz - bz0] = math.exp(-pb[j] * (d * d))
                     if used + (x1 - x0) * (y1 - y0) * max(nt, 1) > cap:
                         cap = 2 * (used + (x1 - x0) * (y1 - y0) * max(nt, 1))
-                        c_agent = _grown(c_agent, cap, used)
-                        c_mode = _grown(c_mode, cap, used)
-                        c_base = _grown(c_base, cap, used)
-                        c_eb = _grown(c_eb, cap, used)
+                        c_agent, c_mode, c_base, c_eb = _grown(
+                            c_agent, c_mode, c_base, c_eb, np.empty(cap, dtype=np.int64),
+                            np.empty(cap, dtype=np.int64), np.empty(cap), np.empty(cap), used,
+                        )  # fmt: skip
                     for ix in range(x0, x1):
                         for iy in range(y0, y1):
                             if nt > 1:
