@@ -547,10 +547,6 @@ def serve() -> None:
     """The helper's side: import, warm up, then draw the one result it is sent."""
     import matplotlib
 
-    # Drawing waits for the run, so it yields the cores to it: on a machine's first run
-    # two processes compile the kernel while this one imports and warms up.
-    if hasattr(os, "nice"):  # POSIX
-        os.nice(10)
     matplotlib.use("Agg")
     _warm_up()
     from . import _outputs  # noqa: F401  (what unpickling the result needs, beforehand)
