@@ -414,7 +414,7 @@ print(" ".join(compiled))
     assert not names & _LEAVES, f"compiled again: {sorted(names & _LEAVES)}"
 
 
-def test_no_leaf_process_in_a_pool_or_on_one_core(monkeypatch):
+def test_no_leaf_process_in_a_pool_on_one_core_or_in_an_app(monkeypatch):
     import multiprocessing
     import types
 
@@ -443,6 +443,10 @@ def test_no_leaf_process_in_a_pool_or_on_one_core(monkeypatch):
     backend._compile_apart(cold)
     assert started == []
     monkeypatch.setattr(multiprocessing, "parent_process", lambda: None)
+    monkeypatch.setattr(sys, "frozen", True, raising=False)  # an app built by PyInstaller
+    backend._compile_apart(cold)
+    assert started == []
+    monkeypatch.delattr(sys, "frozen")
     backend._compile_apart(cold)
     ((args, kwargs),) = started
     assert "compile_leaves()" in args[-1]

@@ -207,13 +207,15 @@ def _compile_apart(kernel) -> None:
     """Where numba's cache does not hold the kernel yet, start a second process that
     compiles the sweep's largest leaves (``kernel.compile_leaves``) while this one
     compiles the sweep: numba's cache, safe for processes that write it at once, hands
-    them over. Not in a process of a pool (``gvsearch compare``'s workers), which would
-    start one each, nor where one core would run both."""
+    them over. Not in a process of a pool (a sweep's workers), which would start one
+    each, nor where one core would run both."""
     global _apart_process
     if _apart_process is not None:
         return
     if _cores() < 2 or multiprocessing.parent_process() is not None:
         return
+    if not sys.executable or getattr(sys, "frozen", False):
+        return  # no interpreter to start (embedded), or one that would run the app
     try:
         # numba's own record of what its cache holds for the row loops: private, so
         # any failure to read it means "do not start".
