@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from scipy.spatial import Delaunay, QhullError
 
@@ -108,15 +108,32 @@ def test_each_agent_removes_the_uncertainty_of_its_own_cells(case):
     assert res.objective_by_agent.sum() == pytest.approx(res.objective, rel=1e-12, abs=1e-300)
 
 
+# An agent whose cells' weights are subnormal: its mass is a few units of the last
+# place of a subnormal number (1.5e-323), found by this test on 2026-12-14.
+_SUBNORMAL_MASS = (
+    gv.Grid([0.0, 0.0, 0.0], [0.125, 11.375, 0.125], (1, 7, 1)),
+    np.array([[0.0, 5.890625, 0.0], [0.0, 2.953125, 0.0]]),
+    [gv.GaussianSensor(0.5, 33.982083289425596), gv.GaussianSensor(0.5, 0.1, radius=6.0)],
+    np.array(
+        [0.63696169, 0.26978671, 0.04097352, 0.01652764, 0.81327024, 0.91275558, 0.60663578]
+    ).reshape(1, 7, 1),
+)
+
+
 @SETTINGS
 @given(cases())
+@example(_SUBNORMAL_MASS)
 def test_numba_and_numpy_agree(case):
     grid, pos, team, phi = case
     a = gv.voronoi_pass(grid, pos, team, phi, backend="numba")
     b = gv.voronoi_pass(grid, pos, team, phi, backend="numpy")
     np.testing.assert_array_equal(a.partition.labels, b.partition.labels)
-    np.testing.assert_allclose(a.centroids, b.centroids, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(a.mass, b.mass, rtol=1e-9, atol=1e-300)
+    # A centroid is a ratio of two sums: where they are subnormal they keep a few
+    # significant bits, and the backends add them in different orders. Elsewhere the
+    # two agree to rounding.
+    normal = b.mass / grid.cell_volume >= np.finfo(float).tiny
+    np.testing.assert_allclose(a.centroids[normal], b.centroids[normal], rtol=1e-9, atol=1e-12)
 
 
 @SETTINGS
