@@ -606,23 +606,6 @@ def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, qx, qy, az, bz0, c_age
     return removed
 
 
-# The four arrays in one call, into new arrays the caller makes: one array at a time,
-# it compiled once for the int64 arrays and once for the float64 ones, each with an
-# np.empty of its own (0.3 s of a first run).
-@_inner()
-def _grown(agent, mode, base, eb, new_agent, new_mode, new_base, new_eb, used):
-    """The candidate arrays with their first ``used`` entries copied into the new ones,
-    which it returns."""
-    # A loop, not ``out[:used] = a[:used]``: slice assignment brings numba's formatted
-    # shape-mismatch error, whose string code took 4 s of the kernel's first compilation.
-    for i in range(used):
-        new_agent[i] = agent[i]
-        new_mode[i] = mode[i]
-        new_base[i] = base[i]
-        new_eb[i] = eb[i]
-    return new_agent, new_mode, new_base, new_eb
-
-
 # No C wrapper (no_cfunc_wrapper): only Python calls it.
 @numba.njit(cache=True, nogil=True, no_cfunc_wrapper=True)  # type: ignore[call-overload]
 def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h, part_ha):
@@ -681,7 +664,7 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
     count = np.empty(max_seg, dtype=np.int64)
     qx = np.empty(max_seg)
     qy = np.empty(max_seg)
-    # The rows' candidates, one after another (grown when a block needs more).
+    # The rows' candidates, one after another (made larger when a block needs more).
     cap = 4 * max_seg
     c_agent = np.empty(cap, dtype=np.int64)
     c_mode = np.empty(cap, dtype=np.int64)
@@ -718,7 +701,17 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
     mask1 = _flat(mask)
     # The negative labels typed int64, not literals: one compilation of _fill for both.
     outside, unreached = np.int64(OUTSIDE), np.int64(UNREACHED)
-    for b in range(nbx * nby * nbz):
+    # A while loop, so that a block whose candidates outgrow their arrays runs again
+    # with larger ones: growing them inside the tile loops (copying the entries so far)
+    # re-bound four arrays in four nested loops, whose reference counts were a third of
+    # the sweep's compiled code. One exit, a break: Python compiles the condition of a
+    # `while` twice, and numba releases every array where each copy exits.
+    n_blocks = nbx * nby * nbz
+    b = np.int64(-1)
+    while True:
+        b += 1
+        if b == n_blocks:
+            break
         c = b % n_chunks
         if c < c0 or c >= c1:
             continue
@@ -744,6 +737,7 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
         # seconds of a first run for code that never runs.
         n_seg = np.int64(0)
         used = np.int64(0)
+        need = np.int64(0)  # the candidates a tile needed room for, where they had none
         for x0 in range(bx0, bx1, tile[0]):
             x1 = min(x0 + tile[0], bx1)
             for y0 in range(by0, by1, tile[1]):
@@ -789,11 +783,8 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
                                 d = az[iz] - pz
                                 erow[j, iz - bz0] = math.exp(-pb[j] * (d * d))
                     if used + (x1 - x0) * (y1 - y0) * max(nt, 1) > cap:
-                        cap = 2 * (used + (x1 - x0) * (y1 - y0) * max(nt, 1))
-                        c_agent, c_mode, c_base, c_eb = _grown(
-                            c_agent, c_mode, c_base, c_eb, np.empty(cap, dtype=np.int64),
-                            np.empty(cap, dtype=np.int64), np.empty(cap), np.empty(cap), used,
-                        )  # fmt: skip
+                        need = used + (x1 - x0) * (y1 - y0) * max(nt, 1)
+                        break
                     for ix in range(x0, x1):
                         for iy in range(y0, y1):
                             if nt > 1:
@@ -878,6 +869,21 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
                                     math.exp(pa[j] - pb[j] * bs) if mode[j] == _SPLIT else 0.0
                                 )
                                 used += 1
+                if need > 0:
+                    break
+            if need > 0:
+                break
+        if need > 0:
+            # The block again from its first tile, which gives the same results: what
+            # its tiles wrote so far (filled tiles, modes, split factors) they write
+            # again alike. Rare: the arrays only grow, twice what was needed.
+            cap = 2 * need
+            c_agent = np.empty(cap, dtype=np.int64)
+            c_mode = np.empty(cap, dtype=np.int64)
+            c_base = np.empty(cap)
+            c_eb = np.empty(cap)
+            b -= 1
+            continue
         part_h[c] += _tile(
             n_seg, seg_lo, seg_z0, seg_n, seg_first, count, qx, qy, az, bz0, c_agent, c_mode,
             c_base, c_eb, pos, kind, pa, pb, r2max, erow, phi1, labels1, value1, out1, mask1,
