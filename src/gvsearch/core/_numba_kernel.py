@@ -137,6 +137,20 @@ def _flat(typingctx, array):
     return array.copy(ndim=1)(array), codegen
 
 
+@intrinsic
+def _pick(typingctx, cond, a, b):
+    """``a if cond else b`` for two arrays of one type, both evaluated: an if-expression
+    of arrays is two paths, on each of which numba counts references to the arrays."""
+    if a != b:
+        return None
+
+    def codegen(context, builder, signature, args):
+        out = builder.select(args[0], args[1], args[2])
+        return impl_ret_borrowed(context, builder, signature.return_type, out)
+
+    return a(cond, a, b), codegen
+
+
 # Rows ahead that _tile prefetches, and the cells per 64-byte cache line it steps by
 # (8 doubles; the int32 labels at the same stride, so each of their lines twice).
 _AHEAD = 4
@@ -624,9 +638,23 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
     segment of one candidate grows into the next tile along the rows while it keeps
     that candidate: most rows of a few agents are then one loop per block, not per tile.
     """
-    ax, ay, az, tile, block = geom
-    pos, kind, pa, pb, r2max = team
-    phi, labels, value, phi_out, mask = fields
+    # Indexed, not unpacked: numba copies (and counts references to) a whole tuple of
+    # arrays to unpack it, and releases each copy on every path.
+    ax = geom[0]
+    ay = geom[1]
+    az = geom[2]
+    tile = geom[3]
+    block = geom[4]
+    pos = team[0]
+    kind = team[1]
+    pa = team[2]
+    pb = team[3]
+    r2max = team[4]
+    phi = fields[0]
+    labels = fields[1]
+    value = fields[2]
+    phi_out = fields[3]
+    mask = fields[4]
     log_space, want_moments, do_search, has_mask = flags
     n_agents = pos.shape[0]
     nx, ny, nz = ax.size, ay.size, az.size
@@ -697,7 +725,7 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
     phi1 = _flat(phi)
     labels1 = _flat(labels)
     value1 = _flat(value)
-    out1 = _flat(phi_out) if do_search else np.empty(bz)
+    out1 = _pick(do_search, _flat(phi_out), np.empty(bz))
     mask1 = _flat(mask)
     # The negative labels typed int64, not literals: one compilation of _fill for both.
     outside, unreached = np.int64(OUTSIDE), np.int64(UNREACHED)
@@ -884,11 +912,14 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
             c_eb = np.empty(cap)
             b -= 1
             continue
+        # The last argument by keyword: Python passes more than 30 arguments as one
+        # tuple, whose references numba counts, and a keyword makes numba's bytecode
+        # rewrite turn the call back into a plain one.
         part_h[c] += _tile(
             n_seg, seg_lo, seg_z0, seg_n, seg_first, count, qx, qy, az, bz0, c_agent, c_mode,
             c_base, c_eb, pos, kind, pa, pb, r2max, erow, phi1, labels1, value1, out1, mask1,
             want_moments, do_search, has_mask, best, slot, fval, w, fe, part_s0[c],
-            part_s1[c], part_ha[c],
+            part_s1[c], by_agent=part_ha[c],
         )  # fmt: skip
 
 
