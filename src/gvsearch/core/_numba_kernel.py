@@ -760,9 +760,9 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
         nb = _candidates(
             everyone, n_agents, box, pos, kind, pa, pb, r2max, log_space, narrowable, bidx, ub
         )
-        # Typed int64 from the start: a literal 0 reaching _tile or _grown while numba
-        # infers the loop's types compiles a specialization of each for the literal,
-        # seconds of a first run for code that never runs.
+        # Typed int64 from the start: a literal 0 reaching _tile while numba infers
+        # the loop's types compiles a specialization of it for the literal, seconds
+        # of a first run for code that never runs.
         n_seg = np.int64(0)
         used = np.int64(0)
         need = np.int64(0)  # the candidates a tile needed room for, where they had none
