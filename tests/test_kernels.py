@@ -363,6 +363,28 @@ print(len(kernel._sweep.signatures))
     assert out.stdout.split() == ["1"]
 
 
+def test_a_block_whose_candidates_outgrow_their_arrays_runs_again():
+    """Thousands of agents on a 64² grid (one block): each 32-cell row crosses the cells
+    of about 20 of them, more candidates than the sweep's first arrays hold (4 per row),
+    so the block runs again with larger ones, and its labels and sums are as exact."""
+    from gvsearch.core import config
+
+    rng = np.random.default_rng(11)
+    grid = gv.Grid.square(8.0, 64)
+    pos = rng.uniform(0.0, 8.0, (3000, 2))
+    team = [gv.QuadraticSensor()] * len(pos)
+    phi = rng.random(grid.shape)
+    a = gv.voronoi_pass(grid, pos, team, phi, backend="numba")
+    b = gv.voronoi_pass(grid, pos, team, phi, backend="numpy")
+    assert_same_pass(a, b)
+    # The case: the winners alone, per row of a tile, overflow the first arrays (4
+    # entries per row of a tile in a whole block, the sweep's first ``cap``).
+    first = 4 * config.TILE_2D[0] * config.BLOCK_2D[0] * config.BLOCK_2D[1]
+    width = config.TILE_2D[1]
+    winners = sum(len(np.unique(r)) for r in b.partition.labels.reshape(-1, width))
+    assert winners > first
+
+
 _LEAVES = {"_tile", "_references", "_row_candidates"}
 
 
