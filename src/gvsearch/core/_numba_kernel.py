@@ -1093,13 +1093,13 @@ def fused_pass_serial(geom, team, fields, flags):
     return s0[0], s1[0], h_sum[0], h_agent[0]
 
 
-def _leaf_types() -> dict[str, tuple[types.Type, ...]]:
-    """Argument types of the leaves of :func:`_sweep` that :func:`compile_leaves`
-    compiles: exactly those the sweep calls them with (a test holds the two together;
-    a leaf compiled for other types is compiled again by the sweep, which is only slower).
+def _leaf_types() -> list[tuple[Any, tuple[types.Type, ...]]]:
+    """The leaves of :func:`_sweep` that :func:`compile_leaves` compiles, each with the
+    argument types the sweep calls it with (a test holds the two together; a leaf
+    compiled for other types is compiled again by the sweep, which is only slower).
 
-    The three are the last the sweep's type inference reaches, so a second process has
-    compiled them by the time it does.
+    The three are the last the sweep's type inference reaches, so a second process
+    started with the first pass has usually compiled them by the time it does.
     """
     i8, f8, b1 = types.int64, types.float64, types.boolean
 
@@ -1114,16 +1114,16 @@ def _leaf_types() -> dict[str, tuple[types.Type, ...]]:
         + (read, arr(types.int32), af, af, arr(types.uint8, readonly=True))  # fields
         + (b1, b1, b1, af2, arr(i8, 2), af2, af, af, af, af2, af)  # flags, scratch, sums
     )
-    return {
-        "_tile": tile,
-        "_references": (af2, i8, f8, f8),
-        "_row_candidates": (ai, i8, f8, f8, af, af, af2, ai, af, af, af, b1, ai, af),
-    }
+    return [
+        (_tile, tile),
+        (_references, (af2, i8, f8, f8)),
+        (_row_candidates, (ai, i8, f8, f8, af, af, af2, ai, af, af, af, b1, ai, af)),
+    ]
 
 
 def compile_leaves() -> None:
     """Compile :func:`_tile`, :func:`_references` and :func:`_row_candidates` into
     numba's cache: what a second process does while the first compiles the sweep, on a
     machine's first run (``_numba_backend``). The sweep, compiling, finds them there."""
-    for name, args in _leaf_types().items():
-        globals()[name].compile(args)
+    for leaf, args in _leaf_types():
+        leaf.compile(args)

@@ -453,10 +453,10 @@ class StrategySpec(_Model):
         name, params = data.get("name"), data.get("params", {})
         if not isinstance(name, str) or name not in STRATEGIES or not isinstance(params, dict):
             return data
-        own = {f.name for f in dataclasses.fields(STRATEGIES[data["name"]])}  # type: ignore[arg-type]
-        data = dict(data)
-        params = {**data.pop("params", {}), **{k: data.pop(k) for k in list(data) if k in own}}
-        return {**data, "params": params}
+        own = {f.name for f in dataclasses.fields(STRATEGIES[name])}  # type: ignore[arg-type]
+        data = {k: v for k, v in data.items() if k != "params"}
+        moved = {k: data.pop(k) for k in list(data) if k in own}
+        return {**data, "params": {**params, **moved}}
 
     @field_validator("name")
     @classmethod
