@@ -385,30 +385,10 @@ def test_a_block_whose_candidates_outgrow_their_arrays_runs_again():
     assert winners > first
 
 
-_LEAVES = {"_tile", "_references", "_row_candidates"}
-
-
-def test_leaves_compiled_apart_serve_the_sweep(tmp_path):
-    """On an empty numba cache the first pass starts a second process that compiles the
-    sweep's largest leaves; a sweep compiled after it loads them instead of compiling
-    them (which it would if their types were not the ones it calls them with); and on
-    the cache it leaves, no such process starts."""
-    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
-    start = """
-from gvsearch.core import _numba_backend as backend
-backend._kernel()
-assert backend._apart_process is not None, "no process started on an empty cache"
-print(backend._apart_process.wait(timeout=120))
-"""
-    out = subprocess.run(
-        [sys.executable, "-c", start], env=env, capture_output=True, text=True, check=True
-    )
-    assert out.stdout.split() == ["0"]
-    compile_after = """
+_FIRST_PASS = """
 from numba.core import event
-import numpy as np
 import gvsearch as gv
-from gvsearch.core import _numba_backend as backend, config
+from gvsearch.core import _numba_backend as backend, _numba_kernel as kernel
 
 compiled = []
 
@@ -420,20 +400,63 @@ class Record(event.Listener):
         compiled.append(ev.data["dispatcher"].py_func.__name__)
 
 event.register("numba:compile", Record())
-config.COMPILE_APART = False
 grid = gv.Grid.square(4.0, 40)
 team = [gv.GaussianSensor(0.8, 1.0), gv.QuadraticSensor()]
 gv.voronoi_pass(grid, [[1.0, 1.0], [3.0, 2.0]], team, grid.uniform())
-backend._compile_apart(backend._kernel())  # the cache is warm now
-assert backend._apart_process is None, "a process started on a warm cache"
+p = backend._apart_process
+print("none" if p is None else p.returncode)
+print(" ".join(leaf.py_func.__name__ for leaf, _, _ in kernel._leaf_types()))
 print(" ".join(compiled))
 """
-    out = subprocess.run(
-        [sys.executable, "-c", compile_after], env=env, capture_output=True, text=True, check=True
-    )
-    names = set(out.stdout.split())
-    assert "_sweep" in names
-    assert not names & _LEAVES, f"compiled again: {sorted(names & _LEAVES)}"
+
+
+@pytest.mark.skipif(
+    hasattr(os, "sched_getaffinity") and len(os.sched_getaffinity(0)) < 2,
+    reason="the second process starts only where two cores can run both",
+)
+def test_leaves_compiled_apart_serve_the_sweep(tmp_path):
+    """On an empty numba cache the first pass starts a second process that compiles the
+    sweep's leaves, compiles the sweep meanwhile, waits for the process and loads the
+    leaves from the cache instead of compiling them; on the cache they leave, a pass
+    starts no process and compiles nothing."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
+
+    def first_pass():
+        out = subprocess.run(
+            [sys.executable, "-c", _FIRST_PASS],
+            env=env,
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+        status, leaves, compiled = (out.stdout.splitlines() + [""])[:3]
+        return status, set(leaves.split()) | {"_tile"}, compiled.split()
+
+    status, leaves, compiled = first_pass()
+    assert status == "0", "no second process, or it failed"
+    assert "_sweep" in compiled
+    assert not leaves & set(compiled), f"compiled here: {sorted(leaves & set(compiled))}"
+    status, _, compiled = first_pass()
+    assert status == "none", "a process started on a warm cache"
+    assert compiled == []
+
+
+def test_a_leaf_called_with_other_types_is_a_typing_error():
+    """The sweep calls its leaves through their addresses, held to the declared types:
+    any other call would be undefined behaviour."""
+    import numba
+    from numba import types
+
+    from gvsearch.core import _numba_kernel as kernel
+
+    def call(scores):
+        return kernel._call_references(0, scores, 3, 0.0, 1.0)
+
+    right = types.Array(types.float64, 2, "C")
+    numba.njit(call).compile((right,))  # compiled only: there is no leaf at address 0
+    wrong = types.Array(types.float32, 2, "C")
+    with pytest.raises(numba.core.errors.TypingError, match="_references is called with"):
+        numba.njit(call).compile((wrong,))
 
 
 def test_no_leaf_process_in_a_pool_on_one_core_or_in_an_app(monkeypatch):
@@ -448,6 +471,9 @@ def test_no_leaf_process_in_a_pool_on_one_core_or_in_an_app(monkeypatch):
     class Process:
         def __init__(self, args, **kwargs):
             started.append((args, kwargs))
+
+        def wait(self, timeout):
+            raise subprocess.TimeoutExpired(args, timeout)
 
     cold = types.SimpleNamespace(
         __file__=kernel.__file__,
@@ -472,6 +498,10 @@ def test_no_leaf_process_in_a_pool_on_one_core_or_in_an_app(monkeypatch):
     backend._compile_apart(cold)
     ((args, kwargs),) = started
     assert "compile_leaves()" in args[-1]
+    # The sweep, compiled, waits for the process there; one that takes too long leaves
+    # the rest of the leaves to this process.
+    assert cold.before_leaves is backend._await_apart
+    backend._await_apart()
     src = os.path.dirname(os.path.dirname(os.path.dirname(kernel.__file__)))
     assert kwargs["env"]["PYTHONPATH"].split(os.pathsep)[0] == src
 

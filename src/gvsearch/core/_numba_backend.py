@@ -239,6 +239,22 @@ def _compile_apart(kernel) -> None:
     except OSError:
         return
     atexit.register(_stop_apart, os.getpid())
+    kernel.before_leaves = _await_apart
+
+
+#: How long the first pass waits for the second process before it compiles the leaves
+#: that are still missing itself (seconds): the second process takes about 4 s.
+_APART_WAIT = 60.0
+
+
+def _await_apart() -> None:
+    # The sweep is compiled; its leaves are the second process's, which has them
+    # sooner than this one would compile them.
+    if _apart_process is not None:
+        try:
+            _apart_process.wait(timeout=_APART_WAIT)
+        except subprocess.TimeoutExpired:
+            pass
 
 
 def _cores() -> int:

@@ -38,6 +38,7 @@ exactly as without a mask, and only tiles that straddle the boundary test each c
 
 from __future__ import annotations
 
+import inspect
 import math
 import os
 import queue
@@ -620,9 +621,78 @@ def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, qx, qy, az, bz0, c_age
     return removed
 
 
+# The leaf the sweep calls (through its address), for _tile's code optimized twice: a
+# numba function links in the code of each function it calls and runs LLVM's module
+# passes over it again, and _tile's loops come out 3 % faster from the second round
+# (the 1000-agent pass on one thread, 22.5 against 23.2 ms), as they did when the
+# sweep linked _tile in. Here the second round runs where _tile is compiled, in the
+# second process on a machine's first run.
+@_inner(fastmath={"reassoc"}, pipeline_class=_NoAlias)
+def _tile_twice(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, qx, qy, az, bz0, c_agent,
+                c_mode, c_base, c_eb, pos, kind, pa, pb, r2max, erow, phi, labels, value,
+                phi_out, mask, want_moments, do_search, has_mask, best, slot, fval, w, fe,
+                s0, s1, by_agent):  # fmt: skip
+    return _tile(
+        n_seg, seg_lo, seg_z0, seg_n, seg_first, count, qx, qy, az, bz0, c_agent, c_mode,
+        c_base, c_eb, pos, kind, pa, pb, r2max, erow, phi, labels, value, phi_out, mask,
+        want_moments, do_search, has_mask, best, slot, fval, w, fe, s0, s1,
+        by_agent=by_agent,
+    )  # fmt: skip
+
+
+def _through(leaf: Any) -> Any:
+    """An intrinsic that calls ``leaf``'s compiled code at an address, ``call(address,
+    *leaf's arguments)``: how the sweep calls its leaves (:func:`_leaf_types`).
+
+    numba compiles a callee when the caller's type inference reaches the call, then
+    links its code into the caller's module and optimizes it there once more. Through
+    an address, the sweep's compilation needs only the leaves' types, so that on a
+    machine's first run a second process compiles the leaves while this one compiles
+    the sweep (:func:`_link`; the demo's cold run 9.5 -> 7.6 s). A call with other types
+    than the declared ones would be undefined behaviour: it is a typing error.
+
+    :func:`_row_candidates` stays a plain call: LLVM inlines it into the sweep, and
+    through an address its rows cost more (the 3-D pass 12 % slower on one thread).
+    """
+    P = inspect.Parameter
+    ctx = [P("typingctx", P.POSITIONAL_OR_KEYWORD), P("address", P.POSITIONAL_OR_KEYWORD)]
+    pysig = inspect.Signature(ctx + list(inspect.signature(leaf.py_func).parameters.values()))
+
+    def typer(*args: Any, **kws: Any) -> Any:
+        _, address, *given = pysig.bind(*args, **kws).args
+        argtys = tuple(types.unliteral(a) for a in given)
+        ((want, restype),) = [(a, r) for f, a, r in _leaf_types() if f is leaf]
+        if not isinstance(address, types.Integer) or argtys != want:
+            raise numba.core.errors.TypingError(
+                f"{leaf.__name__} is called with {argtys} at {address}, not its declared {want}"
+            )
+
+        def codegen(context, builder, signature, llargs):
+            # The leaf's own calling convention: a status, the result through a pointer.
+            fnty = context.call_conv.get_function_type(restype, argtys)
+            fn = builder.inttoptr(llargs[0], fnty.as_pointer())
+            status, res = context.call_conv.call_function(builder, fn, restype, argtys, llargs[1:])
+            with cgutils.if_unlikely(builder, status.is_error):
+                context.call_conv.return_status_propagate(builder, status)
+            return res
+
+        return restype(types.int64, *argtys), codegen
+
+    typer.__signature__ = pysig  # type: ignore[attr-defined]
+    typer.__name__ = f"call_{leaf.__name__}"
+    return intrinsic(typer)
+
+
+_call_tile = _through(_tile_twice)
+_call_references = _through(_references)
+_call_candidates = _through(_candidates)
+_call_count_inside = _through(_count_inside)
+_call_fill = _through(_fill)
+
+
 # No C wrapper (no_cfunc_wrapper): only Python calls it.
 @numba.njit(cache=True, nogil=True, no_cfunc_wrapper=True)  # type: ignore[call-overload]
-def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h, part_ha):
+def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h, part_ha, leaves):
     """Sweep the blocks of chunks ``c0`` to ``c1 - 1`` of ``n_chunks``, chunk ``c``
     holding the blocks ``c, c + n_chunks, ...``; adds into ``part_h[c]`` their sum of
     ``phi * f_best``, into ``part_s0[c]`` and ``part_s1[c]`` each agent's centroid sums
@@ -656,6 +726,7 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
     phi_out = fields[3]
     mask = fields[4]
     log_space, want_moments, do_search, has_mask = flags
+    tile_at, refs_at, cands_at, inside_at, fill_at = leaves
     n_agents = pos.shape[0]
     nx, ny, nz = ax.size, ay.size, az.size
     bx, by, bz = tile[0] * block[0], tile[1] * block[1], tile[2] * block[2]
@@ -751,15 +822,16 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
         bx1 = min(bx0 + bx, nx)
         by1 = min(by0 + by, ny)
         bz1 = min(bz0 + bz, nz)
-        if has_mask and _count_inside(mask, bx0, bx1, by0, by1, bz0, bz1) == 0:
-            _fill(fields, do_search, outside, bx0, bx1, by0, by1, bz0, bz1)
+        if has_mask and _call_count_inside(inside_at, mask, bx0, bx1, by0, by1, bz0, bz1) == 0:
+            _call_fill(fill_at, fields, do_search, outside, bx0, bx1, by0, by1, bz0, bz1)
             continue
         box[0], box[1] = ax[bx0], ax[bx1 - 1]
         box[2], box[3] = ay[by0], ay[by1 - 1]
         box[4], box[5] = az[bz0], az[bz1 - 1]
-        nb = _candidates(
-            everyone, n_agents, box, pos, kind, pa, pb, r2max, log_space, narrowable, bidx, ub
-        )
+        nb = _call_candidates(
+            cands_at, everyone, n_agents, box, pos, kind, pa, pb, r2max, log_space, narrowable,
+            bidx, ub,
+        )  # fmt: skip
         # Typed int64 from the start: a literal 0 reaching _tile while numba infers
         # the loop's types compiles a specialization of it for the literal, seconds
         # of a first run for code that never runs.
@@ -776,19 +848,20 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
                     z1 = min(z0 + tile[2], bz1)
                     check_mask = False
                     if has_mask:
-                        inside = _count_inside(mask, x0, x1, y0, y1, z0, z1)
+                        inside = _call_count_inside(inside_at, mask, x0, x1, y0, y1, z0, z1)
                         if inside == 0:
-                            _fill(fields, do_search, outside, x0, x1, y0, y1, z0, z1)
+                            _call_fill(fill_at, fields, do_search, outside, x0, x1, y0, y1, z0, z1)
                             continue
                         check_mask = inside < (x1 - x0) * (y1 - y0) * (z1 - z0)
                     box[0], box[1] = ax[x0], ax[x1 - 1]
                     box[2], box[3] = ay[y0], ay[y1 - 1]
                     box[4], box[5] = az[z0], az[z1 - 1]
-                    nt = _candidates(
-                        bidx, nb, box, pos, kind, pa, pb, r2max, log_space, narrowable, tidx, ub
-                    )
+                    nt = _call_candidates(
+                        cands_at, bidx, nb, box, pos, kind, pa, pb, r2max, log_space,
+                        narrowable, tidx, ub,
+                    )  # fmt: skip
                     if nt == 0 and not check_mask:
-                        _fill(fields, do_search, unreached, x0, x1, y0, y1, z0, z1)
+                        _call_fill(fill_at, fields, do_search, unreached, x0, x1, y0, y1, z0, z1)
                         continue
                     zt = (z0 - bz0) // tile[2]  # the tile's column in its block's erow
                     narrow_rows = narrowable and z1 - z0 >= _NARROW_MIN_ROW
@@ -838,7 +911,7 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
                                         scores[m, 3] = pos[j, 2]
                                         scores[m, 4] = r2max[j]
                                     lo, hi = az[z0], az[z1 - 1]
-                                    r0, r1, r2 = _references(scores, nr, lo, hi)
+                                    r0, r1, r2 = _call_references(refs_at, scores, nr, lo, hi)
                                     keep = 0
                                     for m in range(nr):
                                         beaten = False
@@ -915,10 +988,10 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
         # The last argument by keyword: Python passes more than 30 arguments as one
         # tuple, whose references numba counts, and a keyword makes numba's bytecode
         # rewrite turn the call back into a plain one.
-        part_h[c] += _tile(
-            n_seg, seg_lo, seg_z0, seg_n, seg_first, count, qx, qy, az, bz0, c_agent, c_mode,
-            c_base, c_eb, pos, kind, pa, pb, r2max, erow, phi1, labels1, value1, out1, mask1,
-            want_moments, do_search, has_mask, best, slot, fval, w, fe, part_s0[c],
+        part_h[c] += _call_tile(
+            tile_at, n_seg, seg_lo, seg_z0, seg_n, seg_first, count, qx, qy, az, bz0, c_agent,
+            c_mode, c_base, c_eb, pos, kind, pa, pb, r2max, erow, phi1, labels1, value1, out1,
+            mask1, want_moments, do_search, has_mask, best, slot, fval, w, fe, part_s0[c],
             part_s1[c], by_agent=part_ha[c],
         )  # fmt: skip
 
@@ -982,11 +1055,16 @@ def fused_pass(geom, team, fields, flags, n_chunks, n_threads):
     part_s1 = np.zeros((n_chunks, n_agents, 3))
     part_h = np.zeros(n_chunks)
     part_ha = np.zeros((n_chunks, n_agents))
+    leaves = _LEAVES or _link(
+        (0, 1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h, part_ha)
+    )
 
     def run(t):
         # Thread t takes the t-th of n_threads equal runs of chunks.
         c0, c1 = t * n_chunks // n_threads, (t + 1) * n_chunks // n_threads
-        _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h, part_ha)
+        _sweep(
+            c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h, part_ha, leaves
+        )
 
     others = _submit(run, range(1, n_threads))
     try:
@@ -1089,18 +1167,15 @@ def fused_pass_serial(geom, team, fields, flags):
     s1 = np.zeros((1, n_agents, 3))
     h_sum = np.zeros(1)
     h_agent = np.zeros((1, n_agents))
-    _sweep(0, 1, 1, geom, team, fields, flags, s0, s1, h_sum, h_agent)
+    args = (0, 1, 1, geom, team, fields, flags, s0, s1, h_sum, h_agent)
+    _sweep(*args, _LEAVES or _link(args))
     return s0[0], s1[0], h_sum[0], h_agent[0]
 
 
-def _leaf_types() -> list[tuple[Any, tuple[types.Type, ...]]]:
-    """The leaves of :func:`_sweep` that :func:`compile_leaves` compiles, each with the
-    argument types the sweep calls it with (a test holds the two together; a leaf
-    compiled for other types is compiled again by the sweep, which is only slower).
-
-    The three are the last the sweep's type inference reaches, so a second process
-    started with the first pass has usually compiled them by the time it does.
-    """
+def _leaf_types() -> list[tuple[Any, tuple[types.Type, ...], types.Type]]:
+    """The leaves that :func:`_sweep` calls through their addresses (:func:`_through`),
+    each with the argument types the sweep calls it with, which the call is held to, and
+    its result's type."""
     i8, f8, b1 = types.int64, types.float64, types.boolean
 
     def arr(dtype: types.Type, ndim: int = 1, *, readonly: bool = False) -> types.Array:
@@ -1114,16 +1189,60 @@ def _leaf_types() -> list[tuple[Any, tuple[types.Type, ...]]]:
         + (read, arr(types.int32), af, af, arr(types.uint8, readonly=True))  # fields
         + (b1, b1, b1, af2, arr(i8, 2), af2, af, af, af, af2, af)  # flags, scratch, sums
     )
+    mask = arr(types.uint8, 3, readonly=True)
+    fields = types.Tuple(
+        (arr(f8, 3, readonly=True), arr(types.int32, 3), arr(f8, 3), arr(f8, 3), mask)
+    )
+    box = (i8, i8, i8, i8, i8, i8)
     return [
-        (_tile, tile),
-        (_references, (af2, i8, f8, f8)),
-        (_row_candidates, (ai, i8, f8, f8, af, af, af2, ai, af, af, af, b1, ai, af)),
+        (_tile_twice, tile, f8),
+        (_references, (af2, i8, f8, f8), types.UniTuple(i8, 3)),
+        (_candidates, (ai, i8, af, af2, ai, af, af, af, b1, b1, ai, af), i8),
+        (_count_inside, (mask, *box), i8),
+        (_fill, (fields, b1, i8, *box), types.none),
     ]
 
 
 def compile_leaves() -> None:
-    """Compile :func:`_tile`, :func:`_references` and :func:`_row_candidates` into
-    numba's cache: what a second process does while the first compiles the sweep, on a
-    machine's first run (``_numba_backend``). The sweep, compiling, finds them there."""
-    for leaf, args in _leaf_types():
+    """Compile the sweep's leaves into numba's cache: what a second process does while
+    the first compiles the sweep, on a machine's first run (``_numba_backend``)."""
+    for leaf, args, _ in _leaf_types():
         leaf.compile(args)
+
+
+def _nothing() -> None:
+    pass
+
+
+#: Called once per process, when the sweep is compiled and before the leaves are: the
+#: backend waits there for the process that compiles them (``_numba_backend``).
+before_leaves: Callable[[], None] = _nothing
+
+#: The leaves' addresses, for every sweep of this process (:func:`_link`).
+_LEAVES: tuple[int, ...] | None = None
+
+
+def _link(args: tuple) -> tuple[int, ...]:
+    """The addresses of the leaves' compiled code, for the sweep's last argument.
+
+    On the first pass of a process: the sweep compiled (or loaded) first, for the types
+    of ``args`` (its other arguments), then :data:`before_leaves`, then each leaf
+    compiled or loaded from numba's cache, where a second process may have put it
+    meanwhile. Idempotent, so that threads racing here get the same addresses.
+    """
+    global _LEAVES
+    sweep_types = tuple(numba.typeof(a) for a in args) + (
+        types.UniTuple(types.int64, len(_leaf_types())),
+    )
+    if sweep_types not in _sweep.overloads:
+        _sweep.compile(sweep_types)
+    before_leaves()
+    addresses = []
+    for leaf, argtys, restype in _leaf_types():
+        leaf.compile(argtys)
+        cres = leaf.overloads[argtys]
+        if cres.signature.return_type != restype:
+            raise TypeError(f"{leaf.__name__} returns {cres.signature.return_type}, not {restype}")
+        addresses.append(cres.library.get_pointer_to_function(cres.fndesc.llvm_func_name))
+    _LEAVES = tuple(addresses)
+    return _LEAVES
