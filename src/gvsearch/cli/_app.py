@@ -156,7 +156,7 @@ def run(
 
     The figures are drawn by a helper process while the run computes (set
     GVSEARCH_FIGURE_PROCESS=0 to draw them in this one). A machine's first run compiles
-    the kernel (about 10 s), part of it in a second process; later runs load it.
+    the kernel (about 8 s), part of it in a second process; later runs load it.
     """
     if resume is not None:
         out = resume

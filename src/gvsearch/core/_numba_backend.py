@@ -205,10 +205,10 @@ _apart_process: subprocess.Popen | None = None
 
 def _compile_apart(kernel) -> None:
     """Where numba's cache does not hold the kernel yet, start a second process that
-    compiles the sweep's largest leaves (``kernel.compile_leaves``) while this one
-    compiles the sweep: numba's cache, safe for processes that write it at once, hands
-    them over. Not in a process of a pool (a sweep's workers), which would start one
-    each, nor where one core would run both."""
+    compiles the sweep's leaves (``kernel.compile_leaves``) while this one compiles the
+    sweep, which then waits for it (``kernel.before_leaves``): numba's cache, safe for
+    processes that write it at once, hands them over. Not in a process of a pool (a
+    sweep's workers), which would start one each, nor where one core would run both."""
     global _apart_process
     if _apart_process is not None:
         return

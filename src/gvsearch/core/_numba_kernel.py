@@ -652,7 +652,7 @@ def _through(leaf: Any) -> Any:
     than the declared ones would be undefined behaviour: it is a typing error.
 
     :func:`_row_candidates` stays a plain call: LLVM inlines it into the sweep, and
-    through an address its rows cost more (the 3-D pass 12 % slower on one thread).
+    through an address its rows cost more (the 3-D pass 10 % slower on one thread).
     """
     P = inspect.Parameter
     ctx = [P("typingctx", P.POSITIONAL_OR_KEYWORD), P("address", P.POSITIONAL_OR_KEYWORD)]
