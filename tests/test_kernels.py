@@ -404,7 +404,7 @@ grid = gv.Grid.square(4.0, 40)
 team = [gv.GaussianSensor(0.8, 1.0), gv.QuadraticSensor()]
 gv.voronoi_pass(grid, [[1.0, 1.0], [3.0, 2.0]], team, grid.uniform())
 p = backend._apart_process
-print("none" if p is None else p.returncode)
+print("none" if p is None else p.wait(timeout=120))
 print(" ".join(leaf.py_func.__name__ for leaf, _, _ in kernel._leaf_types()))
 print(" ".join(compiled))
 """
@@ -504,6 +504,26 @@ def test_no_leaf_process_in_a_pool_on_one_core_or_in_an_app(monkeypatch):
     backend._await_apart()
     src = os.path.dirname(os.path.dirname(os.path.dirname(kernel.__file__)))
     assert kwargs["env"]["PYTHONPATH"].split(os.pathsep)[0] == src
+
+
+def test_the_first_pass_waits_for_the_leaves_not_for_the_whole_second_process():
+    """The second process says when the leaves are compiled and goes on (with the moves
+    kernel of a comparison); one that exits without saying so ends the wait too."""
+    import threading
+
+    from gvsearch.core import _numba_backend as backend
+
+    says = "print('leaves', flush=True); import time; time.sleep(60)"
+    for code, alive in ((says, True), ("print('nothing')", False)):
+        proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE)
+        done = threading.Event()
+        threading.Thread(target=backend._watch, args=(proc, done), daemon=True).start()
+        try:
+            assert done.wait(30)
+            assert (proc.poll() is None) == alive
+        finally:
+            proc.kill()
+            proc.wait()
 
 
 def _parallel_setup(monkeypatch):

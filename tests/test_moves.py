@@ -212,3 +212,33 @@ def test_greedy_breaks_the_ties_of_a_symmetric_scene_as_a_pass_per_candidate(rad
     monkeypatch.setattr(_baselines, "can_score_moves", lambda *a, **k: False)
     per_pass = gv.Simulation(grid, p0, team, grid.uniform(), options=opts).run()
     assert np.array_equal(batched.positions, per_pass.positions)
+
+
+_ENTRY_TYPES = """
+import numpy as np
+import gvsearch as gv
+from gvsearch.core import _moves_kernel as kernel
+from gvsearch.core._moves import MoveScorer
+from gvsearch.core._team import Team
+from gvsearch.bench._bench import _DiscWithHoles
+from gvsearch.space._domain import as_domain
+
+grid = gv.Grid.square(10.0, 30)
+for domain in (as_domain(grid), _DiscWithHoles(grid)):
+    team = Team([gv.GaussianSensor(0.8, 1.0), gv.GaussianSensor(0.7, 2.0, 1.5)])
+    scorer = MoveScorer(domain, team, domain.grid.uniform())
+    scorer.prepare(np.array([[4.0, 4.0], [6.0, 5.0]]), 1)
+    scorer(np.array([[5.0, 4.0], [4.5, 5.5]]))
+for fn, args in kernel._entry_types():
+    assert fn.signatures == [args], (fn.__name__, fn.signatures, args)
+"""
+
+
+def test_the_moves_kernel_is_compiled_apart_for_the_types_the_scorer_calls():
+    """``gvsearch compare``'s second process compiles the moves kernel for the types
+    of ``_entry_types``: they must be those the scorer calls it with (in a fresh process,
+    whose dispatchers hold only what it called)."""
+    import subprocess
+    import sys
+
+    subprocess.run([sys.executable, "-c", _ENTRY_TYPES], check=True)

@@ -20,13 +20,15 @@ def main() -> None:
     from ..runs._figure_process import start_early, stop_early
 
     start_early(sys.argv[1:])
-    if sys.argv[1:2] == ["run"] and {"--help", "-h"}.isdisjoint(sys.argv):
+    command = sys.argv[1:2]
+    if command in (["run"], ["compare"]) and {"--help", "-h"}.isdisjoint(sys.argv):
         # On a machine's first run a second process compiles part of the kernel
         # (core._numba_backend): the sooner it starts, the more of it is done by the time
-        # this process's compilation reaches it.
+        # this process's compilation reaches it. A comparison's greedy runs last, and
+        # that process compiles its kernel meanwhile.
         from ..core._numba_backend import load_kernel
 
-        load_kernel()
+        load_kernel(moves=command == ["compare"])
     try:
         from ._app import main as run_app
 

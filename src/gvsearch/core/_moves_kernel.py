@@ -10,15 +10,17 @@ value. The scores and values are computed with the same floating-point expressio
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numba
 import numpy as np
+from numba import types
 
 # Below _SPLIT_MIN the kernel takes exp(log f) itself instead of the product of two
 # split factors (whose in-row factor may underflow there). So does score_moves, in the
 # rows that reach below it: such a value is under 1e-304, but a density of 1e300, or a
 # sensor that reaches no cell centre above it, makes it count.
-from ._numba_kernel import _SPLIT_MIN, _inner
+from ._numba_kernel import _SPLIT_MIN, _array_type, _inner
 
 # exp of a log f below this is 0 (the smallest subnormal is about e^-744.4).
 _EXP_MIN = -760.0
@@ -174,3 +176,29 @@ def score_moves(ax, ay, az, rho, bar, kept, row_bar, row_base, a, b, reach, cand
                                 t[k] = rho[lo + k] * math.exp(s)
                 out[c] += _row_total(t, nz)
     return out
+
+
+def _entry_types() -> list[tuple[Any, tuple[types.Type, ...]]]:
+    """:func:`others_best` and :func:`score_moves` with the argument types that
+    :class:`~gvsearch.core._moves.MoveScorer` calls them with (a test holds the two
+    together; other types only compile them again)."""
+    f8, i8, b1 = types.float64, types.int64, types.boolean
+    arr = _array_type
+    read1, read2, read3 = (arr(f8, n, readonly=True) for n in (1, 2, 3))
+    axes = (read1, read1, read1)
+    fields = (arr(f8, 1),) * 5  # rho, bar, kept; the rows' least bar and base sum
+    mask, labels = arr(types.uint8, 3, readonly=True), arr(types.int32, 3, readonly=True)
+    # phi, mask, has_mask, the others' pass (labels, value), pos, pa, pb, the agent
+    given = (read3, mask, b1, labels, read3, read2, arr(f8, 1), arr(f8, 1), i8)
+    return [
+        (others_best, axes + given + fields),
+        (score_moves, axes + fields + (f8, f8, f8, read2)),
+    ]
+
+
+def compile_apart() -> None:
+    """Compile :func:`others_best` and :func:`score_moves` into numba's cache: what the
+    second compiling process of a ``gvsearch compare`` does after the pass's leaves
+    (``_numba_backend.load_kernel``), long before greedy, its last strategy, needs them."""
+    for fn, args in _entry_types():
+        fn.compile(args)

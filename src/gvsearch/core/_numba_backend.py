@@ -11,6 +11,7 @@ import multiprocessing
 import os
 import subprocess
 import sys
+import threading
 from functools import lru_cache
 from pathlib import Path
 from typing import NamedTuple
@@ -182,10 +183,19 @@ def _apart(a: NDArray, *written: NDArray) -> NDArray:
     return a
 
 
-def load_kernel() -> None:
+def load_kernel(*, moves: bool = False) -> None:
     """Import the compiled kernel now, which on a machine's first run starts the second
     compiling process (:func:`_compile_apart`): for a command that will run passes, at
-    its start."""
+    its start.
+
+    Parameters
+    ----------
+    moves : bool, default False
+        The command will score greedy moves (``gvsearch compare``): the second process
+        then compiles their kernel too, once the sweep's leaves are done.
+    """
+    global _apart_moves
+    _apart_moves = moves
     _kernel()
 
 
@@ -201,6 +211,10 @@ def _kernel():
 
 #: The process compiling the kernel's leaves (_compile_apart), or None.
 _apart_process: subprocess.Popen | None = None
+#: Set once that process has compiled the leaves, or has exited.
+_leaves_done = threading.Event()
+#: Whether it compiles the greedy moves' kernel too, after the leaves (load_kernel).
+_apart_moves = False
 
 
 def _compile_apart(kernel) -> None:
@@ -228,22 +242,36 @@ def _compile_apart(kernel) -> None:
     path = [root, *filter(None, os.environ.get("PYTHONPATH", "").split(os.pathsep))]
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(path)}
     code = "from gvsearch.core._numba_kernel import compile_leaves; compile_leaves()"
+    code += "; print('leaves', flush=True)"
+    if _apart_moves:
+        code += "; from gvsearch.core._moves_kernel import compile_apart; compile_apart()"
     try:
         _apart_process = subprocess.Popen(
             [sys.executable, "-c", code],
             env=env,
             stdin=subprocess.DEVNULL,
-            stdout=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
             stderr=subprocess.DEVNULL,
         )
     except OSError:
         return
+    threading.Thread(target=_watch, args=(_apart_process, _leaves_done), daemon=True).start()
     atexit.register(_stop_apart, os.getpid())
     kernel.before_leaves = _await_apart
 
 
+def _watch(process: subprocess.Popen, done: threading.Event) -> None:
+    # Sets ``done`` when the process says its leaves are compiled, or exits; reads its
+    # output to the end, so that it never waits on a full pipe.
+    assert process.stdout is not None
+    for line in process.stdout:
+        if line.strip() == b"leaves":
+            done.set()
+    done.set()
+
+
 #: How long the first pass waits for the second process before it compiles the leaves
-#: that are still missing itself (seconds): the second process takes about 4 s.
+#: that are still missing itself (seconds): the second process takes about 5.5 s.
 _APART_WAIT = 60.0
 
 
@@ -251,10 +279,7 @@ def _await_apart() -> None:
     # The sweep is compiled; its leaves are the second process's, which has them
     # sooner than this one would compile them.
     if _apart_process is not None:
-        try:
-            _apart_process.wait(timeout=_APART_WAIT)
-        except subprocess.TimeoutExpired:
-            pass
+        _leaves_done.wait(_APART_WAIT)
 
 
 def _cores() -> int:

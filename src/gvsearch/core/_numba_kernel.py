@@ -1172,15 +1172,17 @@ def fused_pass_serial(geom, team, fields, flags):
     return s0[0], s1[0], h_sum[0], h_agent[0]
 
 
+def _array_type(dtype: types.Type, ndim: int = 1, *, readonly: bool = False) -> types.Array:
+    """numba's type of a C-contiguous array, for the signatures compiled ahead of a call."""
+    return types.Array(dtype, ndim, "C", readonly=readonly)
+
+
 def _leaf_types() -> list[tuple[Any, tuple[types.Type, ...], types.Type]]:
     """The leaves that :func:`_sweep` calls through their addresses (:func:`_through`),
     each with the argument types the sweep calls it with, which the call is held to, and
     its result's type."""
     i8, f8, b1 = types.int64, types.float64, types.boolean
-
-    def arr(dtype: types.Type, ndim: int = 1, *, readonly: bool = False) -> types.Array:
-        return types.Array(dtype, ndim, "C", readonly=readonly)
-
+    arr = _array_type
     ai, af, af2 = arr(i8), arr(f8), arr(f8, 2)
     read = arr(f8, readonly=True)  # the axes and the density, read-only to the kernel
     tile = (
