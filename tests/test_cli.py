@@ -333,3 +333,18 @@ def test_the_users_warning_filters_still_apply_on_the_command_line(monkeypatch, 
     with _warnings_to_stderr():
         warnings.warn("shown", UserWarning, stacklevel=1)
     assert "warning: shown" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("args", "greedy"),
+    [
+        (["s.toml", "--out", "o"], True),
+        (["s.toml", "--strategies", "hsds,hcds", "--out", "o"], False),
+        (["s.toml", "--strategies=lawnmower,greedy"], True),
+        (["--strategies", "greedy", "s.toml"], True),
+    ],
+)
+def test_compare_compiles_the_moves_kernel_apart_only_for_greedy(args, greedy):
+    from gvsearch.cli import _compares_greedy
+
+    assert _compares_greedy(args) is greedy

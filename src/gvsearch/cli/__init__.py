@@ -28,7 +28,7 @@ def main() -> None:
         # that process compiles its kernel meanwhile.
         from ..core._numba_backend import load_kernel
 
-        load_kernel(moves=command == ["compare"])
+        load_kernel(moves=command == ["compare"] and _compares_greedy(sys.argv[2:]))
     try:
         from ._app import main as run_app
 
@@ -36,3 +36,15 @@ def main() -> None:
     finally:
         # A bad command line exits before the run command takes the helper over.
         stop_early()
+
+
+def _compares_greedy(args: list[str]) -> bool:
+    # Whether a `gvsearch compare` with these arguments runs greedy: unless its
+    # --strategies leave it out (the command parses them; a wrong guess here costs only
+    # the second process's time, or greedy's compilation in this one).
+    for k, arg in enumerate(args):
+        if arg == "--strategies" and k + 1 < len(args):
+            return "greedy" in args[k + 1]
+        if arg.startswith("--strategies="):
+            return "greedy" in arg
+    return True
