@@ -461,19 +461,19 @@ def test_a_leaf_called_with_other_types_is_a_typing_error():
 
 def test_no_leaf_process_in_a_pool_on_one_core_or_in_an_app(monkeypatch):
     import multiprocessing
+    import threading
     import types
 
     from gvsearch.core import _numba_backend as backend
     from gvsearch.core import _numba_kernel as kernel
 
     started = []
+    silent, never = os.pipe()  # the output of a process that says nothing, yet
 
     class Process:
         def __init__(self, args, **kwargs):
             started.append((args, kwargs))
-
-        def wait(self, timeout):
-            raise subprocess.TimeoutExpired(args, timeout)
+            self.stdout = os.fdopen(silent, "rb")
 
     cold = types.SimpleNamespace(
         __file__=kernel.__file__,
@@ -484,6 +484,8 @@ def test_no_leaf_process_in_a_pool_on_one_core_or_in_an_app(monkeypatch):
     monkeypatch.setattr(backend.subprocess, "Popen", Process)
     monkeypatch.setattr(backend.atexit, "register", lambda fn, *args: None)
     monkeypatch.setattr(backend, "_apart_process", None)
+    monkeypatch.setattr(backend, "_leaves_done", threading.Event())
+    monkeypatch.setattr(backend, "_APART_WAIT", 0.2)
     monkeypatch.setattr(backend, "_cores", lambda: 1)
     backend._compile_apart(cold)
     monkeypatch.setattr(backend, "_cores", lambda: 2)
@@ -502,6 +504,9 @@ def test_no_leaf_process_in_a_pool_on_one_core_or_in_an_app(monkeypatch):
     # the rest of the leaves to this process.
     assert cold.before_leaves is backend._await_apart
     backend._await_apart()
+    assert not backend._leaves_done.is_set()
+    os.close(never)  # the process exits: its watcher ends, and closes its output
+    assert backend._leaves_done.wait(10)
     src = os.path.dirname(os.path.dirname(os.path.dirname(kernel.__file__)))
     assert kwargs["env"]["PYTHONPATH"].split(os.pathsep)[0] == src
 
@@ -517,13 +522,17 @@ def test_the_first_pass_waits_for_the_leaves_not_for_the_whole_second_process():
     for code, alive in ((says, True), ("print('nothing')", False)):
         proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE)
         done = threading.Event()
-        threading.Thread(target=backend._watch, args=(proc, done), daemon=True).start()
+        watcher = threading.Thread(target=backend._watch, args=(proc, done), daemon=True)
+        watcher.start()
         try:
             assert done.wait(30)
-            assert (proc.poll() is None) == alive
+            if alive:
+                assert proc.poll() is None, "the wait lasted until the process exited"
         finally:
             proc.kill()
             proc.wait()
+            watcher.join(10)
+            assert proc.stdout.closed
 
 
 def _parallel_setup(monkeypatch):

@@ -264,9 +264,10 @@ def _watch(process: subprocess.Popen, done: threading.Event) -> None:
     # Sets ``done`` when the process says its leaves are compiled, or exits; reads its
     # output to the end, so that it never waits on a full pipe.
     assert process.stdout is not None
-    for line in process.stdout:
-        if line.strip() == b"leaves":
-            done.set()
+    with process.stdout:
+        for line in process.stdout:
+            if line.strip() == b"leaves":
+                done.set()
     done.set()
 
 
