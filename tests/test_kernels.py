@@ -477,7 +477,7 @@ def test_no_leaf_process_in_a_pool_on_one_core_or_in_an_app(monkeypatch):
 
     cold = types.SimpleNamespace(
         __file__=kernel.__file__,
-        _tile=types.SimpleNamespace(
+        _tile_twice=types.SimpleNamespace(
             _cache=types.SimpleNamespace(_cache_file=types.SimpleNamespace(_load_index=dict))
         ),
     )

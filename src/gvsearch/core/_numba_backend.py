@@ -12,6 +12,7 @@ import os
 import subprocess
 import sys
 import threading
+import time
 from functools import lru_cache
 from pathlib import Path
 from typing import NamedTuple
@@ -211,6 +212,8 @@ def _kernel():
 
 #: The process compiling the kernel's leaves (_compile_apart), or None.
 _apart_process: subprocess.Popen | None = None
+#: When it started (time.monotonic()).
+_apart_started = 0.0
 #: Set once that process has compiled the leaves, or has exited.
 _leaves_done = threading.Event()
 #: Whether it compiles the greedy moves' kernel too, after the leaves (load_kernel).
@@ -223,7 +226,7 @@ def _compile_apart(kernel) -> None:
     sweep, which then waits for it (``kernel.before_leaves``): numba's cache, safe for
     processes that write it at once, hands them over. Not in a process of a pool (a
     sweep's workers), which would start one each, nor where one core would run both."""
-    global _apart_process
+    global _apart_process, _apart_started
     if _apart_process is not None:
         return
     if _cores() < 2 or multiprocessing.parent_process() is not None:
@@ -231,9 +234,9 @@ def _compile_apart(kernel) -> None:
     if not sys.executable or getattr(sys, "frozen", False):
         return  # no interpreter to start (embedded), or one that would run the app
     try:
-        # numba's own record of what its cache holds for the row loops: private, so
-        # any failure to read it means "do not start".
-        if kernel._tile._cache._cache_file._load_index():
+        # numba's own record of what its cache holds for the row loops (the largest
+        # leaf): private, so any failure to read it means "do not start".
+        if kernel._tile_twice._cache._cache_file._load_index():
             return
     except Exception:
         return
@@ -255,6 +258,7 @@ def _compile_apart(kernel) -> None:
         )
     except OSError:
         return
+    _apart_started = time.monotonic()
     threading.Thread(target=_watch, args=(_apart_process, _leaves_done), daemon=True).start()
     atexit.register(_stop_apart, os.getpid())
     kernel.before_leaves = _await_apart
@@ -271,16 +275,18 @@ def _watch(process: subprocess.Popen, done: threading.Event) -> None:
     done.set()
 
 
-#: How long the first pass waits for the second process before it compiles the leaves
-#: that are still missing itself (seconds): the second process takes about 5.5 s.
-_APART_WAIT = 60.0
+#: How long after the second process's start the first pass waits for its leaves at
+#: most, before it compiles those still missing itself (seconds): the process takes
+#: about 5.5 s on its own, and a stalled one costs a first run this wait on top of its
+#: own compilation.
+_APART_WAIT = 30.0
 
 
 def _await_apart() -> None:
     # The sweep is compiled; its leaves are the second process's, which has them
     # sooner than this one would compile them.
     if _apart_process is not None:
-        _leaves_done.wait(_APART_WAIT)
+        _leaves_done.wait(max(0.0, _apart_started + _APART_WAIT - time.monotonic()))
 
 
 def _cores() -> int:

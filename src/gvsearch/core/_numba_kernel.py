@@ -1245,6 +1245,9 @@ def _link(args: tuple) -> tuple[int, ...]:
         cres = leaf.overloads[argtys]
         if cres.signature.return_type != restype:
             raise TypeError(f"{leaf.__name__} returns {cres.signature.return_type}, not {restype}")
-        addresses.append(cres.library.get_pointer_to_function(cres.fndesc.llvm_func_name))
+        address = cres.library.get_pointer_to_function(cres.fndesc.llvm_func_name)
+        if not address:  # numba's answer for a symbol it does not define: a call would crash
+            raise RuntimeError(f"no compiled code for {leaf.__name__}")
+        addresses.append(address)
     _LEAVES = tuple(addresses)
     return _LEAVES
