@@ -400,6 +400,7 @@ class Record(event.Listener):
         compiled.append(ev.data["dispatcher"].py_func.__name__)
 
 event.register("numba:compile", Record())
+backend.compile_for_workers()  # what a sweep does before it starts its workers
 grid = gv.Grid.square(4.0, 40)
 team = [gv.GaussianSensor(0.8, 1.0), gv.QuadraticSensor()]
 gv.voronoi_pass(grid, [[1.0, 1.0], [3.0, 2.0]], team, grid.uniform())
@@ -415,10 +416,11 @@ print(" ".join(compiled))
     reason="the second process starts only where two cores can run both",
 )
 def test_leaves_compiled_apart_serve_the_sweep(tmp_path):
-    """On an empty numba cache the first pass starts a second process that compiles the
-    sweep's leaves, compiles the sweep meanwhile, waits for the process and loads the
-    leaves from the cache instead of compiling them; on the cache they leave, a pass
-    starts no process and compiles nothing."""
+    """On an empty numba cache the first pass (here, :func:`compile_for_workers`'s)
+    starts a second process that compiles the sweep's leaves, compiles the sweep
+    meanwhile, waits for the leaves and loads them from the cache instead of compiling
+    them, for the types of every pass (one more compiles nothing); on the cache they
+    leave, no process starts and nothing is compiled."""
     env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
 
     def first_pass():
@@ -434,7 +436,7 @@ def test_leaves_compiled_apart_serve_the_sweep(tmp_path):
 
     status, leaves, compiled = first_pass()
     assert status == "0", "no second process, or it failed"
-    assert "_sweep" in compiled
+    assert compiled.count("_sweep") == 1
     assert not leaves & set(compiled), f"compiled here: {sorted(leaves & set(compiled))}"
     status, _, compiled = first_pass()
     assert status == "none", "a process started on a warm cache"

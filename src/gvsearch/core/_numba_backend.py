@@ -233,12 +233,7 @@ def _compile_apart(kernel) -> None:
         return
     if not sys.executable or getattr(sys, "frozen", False):
         return  # no interpreter to start (embedded), or one that would run the app
-    try:
-        # numba's own record of what its cache holds for the row loops (the largest
-        # leaf): private, so any failure to read it means "do not start".
-        if kernel._tile_twice._cache._cache_file._load_index():
-            return
-    except Exception:
+    if not _cold(kernel):
         return
     # The same gvsearch as this process's, whatever sys.path found it by.
     root = str(Path(kernel.__file__).resolve().parents[2])
@@ -287,6 +282,32 @@ def _await_apart() -> None:
     # sooner than this one would compile them.
     if _apart_process is not None:
         _leaves_done.wait(max(0.0, _apart_started + _APART_WAIT - time.monotonic()))
+
+
+def _cold(kernel) -> bool:
+    # Whether numba's cache lacks the kernel: its own record of what it holds for the
+    # largest leaf. Private, so a failure to read it counts as warm (nothing is started
+    # or compiled ahead).
+    try:
+        return not kernel._tile_twice._cache._cache_file._load_index()
+    except Exception:
+        return False
+
+
+def compile_for_workers() -> None:
+    """Compile the kernel into numba's cache now, where it is not there yet, with the
+    second process (:func:`_compile_apart`): for a command whose passes run in worker
+    processes (a sweep's), each of which would compile it on its own (about 10 s each,
+    at the same time) and now loads it. A pass on a grid of 8 x 8 cells, whose
+    arguments have the types of every pass."""
+    kernel = _kernel()
+    if kernel._LEAVES is not None or not _cold(kernel):
+        return
+    from ._sensors import GaussianSensor, QuadraticSensor
+
+    grid = Grid.square(1.0, 8)
+    team = Team([GaussianSensor(0.8, 1.0), QuadraticSensor()])
+    numba_pass(grid, np.array([[0.25, 0.25], [0.75, 0.5]]), team, grid.uniform(), None, True)
 
 
 def _cores() -> int:

@@ -48,6 +48,7 @@ from .._io import (
     prepare_output,
     record_outputs,
 )
+from ..core._backends import available_backends
 from ..decentralized import communication_from_dict
 from ..scenarios._scenario import (
     ScenarioError,
@@ -629,6 +630,11 @@ def sweep(
         todo = [r for r in runs if r.run_id not in done_ids]
         skipped = len(runs) - len(todo)
         n_workers = workers or os.cpu_count() or 1
+        if todo and scheduler is None and "numba" in available_backends():
+            # On a machine's first run: compiled once here, not in every local worker.
+            from ..core._numba_backend import compile_for_workers
+
+            compile_for_workers()
         done = failed = 0
         with _executor(n_workers, scheduler) if todo else contextlib.nullcontext() as submit_all:
             out.mkdir(parents=True, exist_ok=True)
