@@ -477,6 +477,9 @@ def test_no_leaf_process_in_a_pool_on_one_core_or_in_an_app(monkeypatch):
             started.append((args, kwargs))
             self.stdout = os.fdopen(silent, "rb")
 
+        def wait(self):
+            return 0
+
     cold = types.SimpleNamespace(
         __file__=kernel.__file__,
         _tile_twice=types.SimpleNamespace(

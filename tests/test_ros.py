@@ -40,10 +40,18 @@ def _node(scenario, i, state_dir, *extra):
 
 def _wait(procs, timeout=240):
     outs = []
-    for p in procs:
-        out, _ = p.communicate(timeout=timeout)
-        outs.append(out.decode(errors="replace"))
-        assert p.returncode == 0, outs[-1]
+    try:
+        for p in procs:
+            out, _ = p.communicate(timeout=timeout)
+            outs.append(out.decode(errors="replace"))
+            assert p.returncode == 0, outs[-1]
+    finally:
+        # A node that hangs (once, in rclpy's destroy_node under heavy load) must not
+        # outlive its test, spinning a core.
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.communicate()
     return outs
 
 

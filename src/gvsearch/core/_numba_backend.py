@@ -261,13 +261,14 @@ def _compile_apart(kernel) -> None:
 
 def _watch(process: subprocess.Popen, done: threading.Event) -> None:
     # Sets ``done`` when the process says its leaves are compiled, or exits; reads its
-    # output to the end, so that it never waits on a full pipe.
+    # output to the end, so that it never waits on a full pipe, and then reaps it.
     assert process.stdout is not None
     with process.stdout:
         for line in process.stdout:
             if line.strip() == b"leaves":
                 done.set()
     done.set()
+    process.wait()
 
 
 #: How long after the second process's start the first pass waits for its leaves at
