@@ -473,3 +473,31 @@ def test_sweep_figure_labels_are_readable_and_censored_groups_marked():
     assert texts == ["HCDS", "HSDS (reached in 18 of 20)"]
     assert ax.get_xscale() == "log" and ax.get_xlabel() == "team size"
     plt.close("all")
+
+
+@pytest.mark.parametrize(("backend", "compiles"), [("numba", True), ("numpy", False)])
+def test_the_kernel_is_compiled_ahead_of_the_workers_only_for_numba_runs(
+    tmp_path, monkeypatch, backend, compiles
+):
+    """On a cold cache a sweep compiles the numba kernel once before its workers start:
+    not for runs that all use the numpy backend, which would pay for it (about 15 s)
+    and never call it."""
+    from gvsearch.core import _backends, _numba_backend
+    from gvsearch.studies import _sweep
+
+    called = []
+    monkeypatch.setattr(_numba_backend, "compile_for_workers", lambda: called.append(1))
+    monkeypatch.setattr(_backends, "_numba_importable", lambda: True)
+
+    class Started(Exception):
+        pass
+
+    def executor(*args):
+        raise Started  # where the workers would start: the compilation is behind
+
+    monkeypatch.setattr(_sweep, "_executor", executor)
+    s = spec(tmp_path)
+    s.write_text(s.read_text().replace("[base]", f'[base]\nbackend = "{backend}"'))
+    with pytest.raises(Started):
+        sweep(s, tmp_path / "out", workers=1)
+    assert bool(called) is compiles

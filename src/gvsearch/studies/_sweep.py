@@ -630,8 +630,10 @@ def sweep(
         todo = [r for r in runs if r.run_id not in done_ids]
         skipped = len(runs) - len(todo)
         n_workers = workers or os.cpu_count() or 1
-        if todo and scheduler is None and "numba" in available_backends():
-            # On a machine's first run: compiled once here, not in every local worker.
+        numba_runs = any(r.scenario.get("backend", "numba") == "numba" for r in todo)
+        if numba_runs and scheduler is None and "numba" in available_backends():
+            # On a machine's first run: compiled once here, not in every local worker
+            # (and not at all for a sweep whose runs all use the numpy backend).
             from ..core._numba_backend import compile_for_workers
 
             compile_for_workers()
