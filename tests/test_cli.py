@@ -348,3 +348,16 @@ def test_compare_compiles_the_moves_kernel_apart_only_for_greedy(args, greedy):
     from gvsearch.cli import _compares_greedy
 
     assert _compares_greedy(args) is greedy
+
+
+def test_run_and_compare_start_without_an_importable_numba(monkeypatch):
+    """Where numba does not import, the passes fall back to numpy: the command line's
+    early load of the kernel (``load_kernel``) must not import it and fail."""
+    from gvsearch.core import _backends, _numba_backend
+
+    loaded = []
+    monkeypatch.setattr(_backends, "_numba_ok", False)
+    monkeypatch.setattr(_numba_backend, "_apart_moves", False)
+    monkeypatch.setattr(_numba_backend, "_kernel", lambda: loaded.append(1))
+    _numba_backend.load_kernel(moves=True)
+    assert not loaded

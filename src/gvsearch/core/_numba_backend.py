@@ -197,7 +197,10 @@ def load_kernel(*, moves: bool = False) -> None:
     """
     global _apart_moves
     _apart_moves = moves
-    _kernel()
+    from ._backends import available_backends
+
+    if "numba" in available_backends():  # else the command's passes fall back to numpy
+        _kernel()
 
 
 @lru_cache(maxsize=1)
