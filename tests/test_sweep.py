@@ -501,3 +501,17 @@ def test_the_kernel_is_compiled_ahead_of_the_workers_only_for_numba_runs(
     with pytest.raises(Started):
         sweep(s, tmp_path / "out", workers=1)
     assert bool(called) is compiles
+
+
+def test_a_sweep_interrupted_before_its_first_run_says_nothing_was_written(tmp_path, monkeypatch):
+    from gvsearch.studies import _sweep
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt  # as Ctrl-C while the kernel compiles ahead of the workers
+
+    monkeypatch.setattr(_sweep, "sweep", interrupted)
+    out = tmp_path / "o"
+    r = CliRunner().invoke(app, ["sweep", str(spec(tmp_path)), "--out", str(out)])
+    assert r.exit_code == 130
+    assert "nothing was written" in r.output and "--resume" not in r.output
+    assert not out.exists()

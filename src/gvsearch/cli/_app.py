@@ -568,6 +568,8 @@ def sweep(
         _fail(str(exc))
     except KeyboardInterrupt:
         bar.close()
+        if not out.exists():  # before the first run (the kernel compiling ahead, say)
+            _fail("interrupted before any run; nothing was written", code=130)
         _fail(f"interrupted; finished runs are in {out}; rerun with --resume", code=130)
     bar.close()
     failed = int((table["status"] != "ok").sum())
