@@ -700,7 +700,8 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
 
     ``geom`` is (ax, ay, az, tile, block), ``team`` (pos, kind, pa, pb, r2max),
     ``fields`` (phi, labels, value, phi_out, mask) and ``flags`` (log_space,
-    want_moments, do_search, has_mask), as :func:`fused_pass` documents them.
+    want_moments, do_search, has_mask), as :func:`fused_pass` documents them;
+    ``leaves`` the addresses of the leaves' compiled code (:func:`_link`).
 
     Per block, the candidates of each tile and, in a tile with several, of each row
     (a row with a single one takes the fast path), with their distances along the
@@ -1233,14 +1234,15 @@ def _link(args: tuple) -> tuple[int, ...]:
     meanwhile. Idempotent, so that threads racing here get the same addresses.
     """
     global _LEAVES
+    leaves = _leaf_types()
     sweep_types = tuple(numba.typeof(a) for a in args) + (
-        types.UniTuple(types.int64, len(_leaf_types())),
+        types.UniTuple(types.int64, len(leaves)),
     )
     if sweep_types not in _sweep.overloads:
         _sweep.compile(sweep_types)
     before_leaves()
     addresses = []
-    for leaf, argtys, restype in _leaf_types():
+    for leaf, argtys, restype in leaves:
         leaf.compile(argtys)
         cres = leaf.overloads[argtys]
         if cres.signature.return_type != restype:

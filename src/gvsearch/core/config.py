@@ -30,6 +30,6 @@ NUM_THREADS: int | None = None
 REFERENCE_CHUNK: int = 1 << 16
 
 #: On a machine's first run (numba's cache without the kernel), compile the kernel's
-#: largest leaves in a second process while this one compiles the rest: about 3 s less
-#: of a 12 s first compilation, on a machine with two cores or more.
+#: leaves in a second process while this one compiles the sweep, which then waits for
+#: them: a first pass of a 200² search 10.3 s -> 6.1 s, on two cores or more.
 COMPILE_APART: bool = True

@@ -51,6 +51,7 @@ from .._io import (
 from ..core._backends import available_backends
 from ..decentralized import communication_from_dict
 from ..scenarios._scenario import (
+    Scenario,
     ScenarioError,
     format_validation_error,
     from_dict,
@@ -630,7 +631,8 @@ def sweep(
         todo = [r for r in runs if r.run_id not in done_ids]
         skipped = len(runs) - len(todo)
         n_workers = workers or os.cpu_count() or 1
-        numba_runs = any(r.scenario.get("backend", "numba") == "numba" for r in todo)
+        default = Scenario.model_fields["backend"].default
+        numba_runs = any(r.scenario.get("backend", default) == "numba" for r in todo)
         if numba_runs and scheduler is None and "numba" in available_backends():
             # On a machine's first run: compiled once here, not in every local worker
             # (and not at all for a sweep whose runs all use the numpy backend).
