@@ -524,28 +524,47 @@ def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, qx, qy, az, bz0, c_age
                 a0 = 0.0
                 a1 = 0.0
                 row_removed = 0.0
-                for i in range(n):
-                    k = np.uint64(i)
-                    d = az[uz0 + k] - cz
-                    r2 = bs + d * d
-                    _, f = _node(md, am, bm, r2, e, erow[j, ez + k], fe[k])
-                    inside = mask[mo + k] != 0
-                    own = (r2 <= rm) & inside
-                    labels[lo + k] = _label(j, own, inside)
-                    f = f if own else 0.0
-                    value[lo + k] = f
-                    rho = phi[po + k]
-                    rem = rho * f
-                    row_removed += rem
-                    after = rho - rem
-                    phi_out[oo + k] = after
-                    rho = after if do_search else rho
-                    # The weight rho for a quadratic sensor, rho * f for a Gaussian
-                    # one (whose factor alpha is applied below).
-                    v = rho if md == _QUADRATIC else rho * f
-                    v = v if own else 0.0
-                    a0 += v
-                    a1 += v * d
+                if md == _QUADRATIC and not do_search and not has_mask:
+                    # Standard Voronoi, the loop below without what it selects away:
+                    # the split factors' and stand-ins' loads and stores, which a CPU
+                    # with the grid in its cache pays for (32 Quadratic agents on Zen 3,
+                    # one thread: 3.5 -> 3.1 ms).
+                    for i in range(n):
+                        k = np.uint64(i)
+                        d = az[uz0 + k] - cz
+                        r2 = bs + d * d
+                        own = r2 <= rm
+                        labels[lo + k] = _label(j, own, True)
+                        f = -r2 if own else 0.0
+                        value[lo + k] = f
+                        rho = phi[po + k]
+                        row_removed += rho * f
+                        v = rho if own else 0.0
+                        a0 += v
+                        a1 += v * d
+                else:
+                    for i in range(n):
+                        k = np.uint64(i)
+                        d = az[uz0 + k] - cz
+                        r2 = bs + d * d
+                        _, f = _node(md, am, bm, r2, e, erow[j, ez + k], fe[k])
+                        inside = mask[mo + k] != 0
+                        own = (r2 <= rm) & inside
+                        labels[lo + k] = _label(j, own, inside)
+                        f = f if own else 0.0
+                        value[lo + k] = f
+                        rho = phi[po + k]
+                        rem = rho * f
+                        row_removed += rem
+                        after = rho - rem
+                        phi_out[oo + k] = after
+                        rho = after if do_search else rho
+                        # The weight rho for a quadratic sensor, rho * f for a Gaussian
+                        # one (whose factor alpha is applied below).
+                        v = rho if md == _QUADRATIC else rho * f
+                        v = v if own else 0.0
+                        a0 += v
+                        a1 += v * d
                 removed += row_removed
                 if want_moments and nr == 1:
                     by_agent[j] += row_removed
@@ -560,20 +579,37 @@ def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, qx, qy, az, bz0, c_age
             # index order and only a strictly better score replaces the best, so ties
             # go to the lowest index.
             src, dst = (m + 1) % 2, m % 2
-            for i in range(n):
-                k = np.uint64(i)
-                d = az[uz0 + k] - cz
-                r2 = bs + d * d
-                sc, f = _node(md, am, bm, r2, e, erow[j, ez + k], fe[k])
-                sc = sc if r2 <= rm else _NEG_INF
-                b0, s_prev, f_prev = best[src, k], slot[src, k], fval[src, k]
-                b0 = _NEG_INF if m == 0 else b0
-                s_prev = -1 if m == 0 else s_prev
-                f_prev = 0.0 if m == 0 else f_prev
-                better = sc > b0
-                best[dst, k] = sc if better else b0
-                slot[dst, k] = m if better else s_prev
-                fval[dst, k] = f if better else f_prev
+            if md == _QUADRATIC:
+                # The loop below without the split factors' loads: the value is the
+                # score (1000 Quadratic agents, one thread: 12.5 -> 11.9 ms).
+                for i in range(n):
+                    k = np.uint64(i)
+                    d = az[uz0 + k] - cz
+                    r2 = bs + d * d
+                    sc = -r2 if r2 <= rm else _NEG_INF
+                    b0, s_prev, f_prev = best[src, k], slot[src, k], fval[src, k]
+                    b0 = _NEG_INF if m == 0 else b0
+                    s_prev = -1 if m == 0 else s_prev
+                    f_prev = 0.0 if m == 0 else f_prev
+                    better = sc > b0
+                    best[dst, k] = sc if better else b0
+                    slot[dst, k] = m if better else s_prev
+                    fval[dst, k] = sc if better else f_prev
+            else:
+                for i in range(n):
+                    k = np.uint64(i)
+                    d = az[uz0 + k] - cz
+                    r2 = bs + d * d
+                    sc, f = _node(md, am, bm, r2, e, erow[j, ez + k], fe[k])
+                    sc = sc if r2 <= rm else _NEG_INF
+                    b0, s_prev, f_prev = best[src, k], slot[src, k], fval[src, k]
+                    b0 = _NEG_INF if m == 0 else b0
+                    s_prev = -1 if m == 0 else s_prev
+                    f_prev = 0.0 if m == 0 else f_prev
+                    better = sc > b0
+                    best[dst, k] = sc if better else b0
+                    slot[dst, k] = m if better else s_prev
+                    fval[dst, k] = f if better else f_prev
         if nr <= 1:
             continue
         p = (nr - 1) % 2
