@@ -542,6 +542,27 @@ def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, qx, qy, az, bz0, c_age
                         v = rho if own else 0.0
                         a0 += v
                         a1 += v * d
+                elif md == _SPLIT and not has_mask:
+                    # A Gaussian sensor in log space: the same without the exact values'
+                    # loads and the quadratic case (the 100² search pass 72 -> 67 us).
+                    for i in range(n):
+                        k = np.uint64(i)
+                        d = az[uz0 + k] - cz
+                        r2 = bs + d * d
+                        own = r2 <= rm
+                        labels[lo + k] = _label(j, own, True)
+                        f = e * erow[j, ez + k]
+                        f = f if own else 0.0
+                        value[lo + k] = f
+                        rho = phi[po + k]
+                        rem = rho * f
+                        row_removed += rem
+                        after = rho - rem
+                        phi_out[oo + k] = after
+                        rho = after if do_search else rho
+                        v = rho * f
+                        a0 += v
+                        a1 += v * d
                 else:
                     for i in range(n):
                         k = np.uint64(i)
