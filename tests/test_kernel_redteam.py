@@ -360,3 +360,71 @@ def test_backends_agree_on_extreme_and_tied_teams(seed):
         a = gv.voronoi_pass(space, pos, team, grid.uniform(), backend="numba")
         b = gv.voronoi_pass(space, pos, team, grid.uniform(), backend="numpy")
     assert np.array_equal(a.partition.labels, b.partition.labels)
+
+
+class _MaskedSquare(Domain):
+    """A grid with a mask the test changes in place between passes."""
+
+    def __init__(self, grid):
+        self.grid = grid
+        self._mask = np.ones(grid.shape, dtype=bool)
+
+    @property
+    def mask(self):
+        return self._mask
+
+    def contains(self, points):
+        return np.ones(len(points), dtype=bool)
+
+    def project(self, points):
+        return np.asarray(points, dtype=float)
+
+
+@pytest.mark.parametrize("serial", [True, False])
+def test_arrays_changed_in_place_between_passes_are_read_as_they_are_now(monkeypatch, serial):
+    """numba_pass keeps its views of the density and mask it read, by the arrays' ids
+    (_kept): a density and a mask changed in place between passes with one workspace,
+    a search's result handed back as the next density, and the workspace's own values
+    as a density (a copy, never kept) must each be read as they are at the pass."""
+    monkeypatch.setattr(config, "PARALLEL_MIN_CELLS", 1 << 30 if serial else 1)
+    seen = _overlaps_seen(monkeypatch)
+    grid = gv.Grid.square(10.0, 96)
+    dom = _MaskedSquare(grid)
+    rng = np.random.default_rng(5)
+    pos = rng.uniform(1, 9, (6, 2))
+    team = Team([gv.GaussianSensor(0.8, float(a)) for a in rng.uniform(0.05, 0.6, 6)])
+    ws = Workspace(grid)
+    phi = rng.random(grid.shape)
+    for step in range(6):
+        phi *= rng.uniform(0.5, 1.5, grid.shape)  # in place: the same array every pass
+        dom.mask[...] = rng.random(grid.shape) > 0.1 * step
+        phi[~dom.mask] = 0.0
+        for search in (False, True):
+            ref = evaluate(dom, pos, team, phi.copy(), search=search, backend="numpy")
+            got = evaluate(dom, pos, team, phi, search=search, backend="numba", workspace=ws)
+            assert_same_pass(got, ref)
+        # A search's result as the next density, twice: the workspace's two buffers.
+        density = got.phi
+        for _ in range(2):
+            ref = evaluate(dom, pos, team, density.copy(), search=True, backend="numpy")
+            got = evaluate(dom, pos, team, density, search=True, backend="numba", workspace=ws)
+            assert_same_pass(got, ref)
+            density = got.phi
+        # The values the pass wrote, as a density: read as a copy of what they are now.
+        values = got.partition.value
+        ref = evaluate(dom, pos, team, values.copy(), search=False, backend="numpy")
+        got = evaluate(dom, pos, team, values, search=False, backend="numba", workspace=ws)
+        assert_same_pass(got, ref)
+        pos = np.clip(pos + rng.normal(0, 0.3, pos.shape), 0, 10)
+    assert seen == []
+
+
+def test_a_workspace_keeps_views_of_a_few_arrays_only():
+    grid = gv.Grid.square(10.0, 32)
+    team = Team([gv.GaussianSensor(0.8, 0.3)] * 2)
+    ws = Workspace(grid)
+    pos = np.array([[2.0, 2.0], [7.0, 6.0]])
+    for _ in range(3 * _numba_backend._KEPT):
+        evaluate(as_domain(grid), pos, team, grid.uniform(), search=True, backend="numba",
+                 workspace=ws)  # fmt: skip
+    assert 0 < len(ws.prepared["numba"][2].kept) <= _numba_backend._KEPT

@@ -13,6 +13,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from functools import lru_cache
 from pathlib import Path
 from typing import NamedTuple
@@ -72,6 +73,11 @@ class _Geometry(NamedTuple):
     no_phi: NDArray[np.float64]
     no_mask: NDArray[np.uint8]
     serial: bool
+    #: The kernel's views of the densities and masks of earlier passes (_kept), by
+    #: their use and the id of the caller's array.
+    kept: dict[tuple[str, int], tuple[NDArray, NDArray]]
+    #: The agents' positions padded to 3-D, by their number (_padded_into).
+    pos3: dict[int, NDArray[np.float64]]
 
 
 def _geometry(grid: Grid, ws: Workspace) -> _Geometry:
@@ -92,7 +98,47 @@ def _geometry(grid: Grid, ws: Workspace) -> _Geometry:
         no_phi=no_phi,
         no_mask=no_mask,
         serial=grid.n_cells < config.PARALLEL_MIN_CELLS,
+        kept={},
+        pos3={},
     )
+
+
+#: Views a workspace's geometry keeps at most (_kept): a search's two density buffers,
+#: each read and written, the caller's density and mask, and a few more.
+_KEPT = 8
+
+
+def _kept(g: _Geometry, use: str, src: NDArray, view: Callable[[NDArray], NDArray]) -> NDArray:
+    """``view(src)``, or the view it gave for this very array and ``use`` on an earlier
+    pass.
+
+    On a small grid, making the kernel's views again (and checking that they share no
+    memory with what the pass writes) is a measurable share of a pass, and a caller
+    hands in the same arrays pass after pass: a domain's mask, the density a search
+    wrote last. Only views of ``src``'s own memory are kept, never copies, so that a
+    kept view reads what ``src`` holds now; ``view`` returns a copy where reading
+    ``src`` itself would not do. The kept entry holds ``src`` itself, so that its id
+    names no other array while it is kept.
+    """
+    key = (use, id(src))
+    hit = g.kept.get(key)
+    if hit is not None and hit[0] is src:
+        return hit[1]
+    out = view(src)
+    if np.may_share_memory(out, src):
+        if len(g.kept) >= _KEPT:
+            g.kept.clear()
+        g.kept[key] = (src, out)
+    return out
+
+
+def _padded_into(g: _Geometry, pos: NDArray[np.float64]) -> NDArray[np.float64]:
+    # _padded into a buffer of the workspace's: the kernel reads it during the pass only.
+    out = g.pos3.get(pos.shape[0])
+    if out is None:
+        out = g.pos3[pos.shape[0]] = np.zeros((pos.shape[0], 3))
+    out[:, 3 - pos.shape[1] :] = pos
+    return out
 
 
 def numba_pass(
@@ -130,29 +176,31 @@ def numba_pass(
         entry = ws.prepared["numba"] = (grid, tunables, _geometry(grid, ws))
     g = entry[2]
     d = pos.shape[1]
-    pos3 = _padded(pos)
+    pos3 = _padded_into(g, pos)
     assert team.compiled is not None  # the registry sends only compiled teams here
     has_phi = phi is not None
     searching = do_search and has_phi
-    phi3 = g.no_phi if phi is None else _read_only(phi, g.shape3)
-    phi_out = ws.phi_out(phi).reshape(g.shape3) if do_search and phi is not None else _NO_OUTPUT
-    # A bool array is already 0/1 bytes: reading it as uint8 copies nothing.
-    mask3 = (
-        g.no_mask
-        if mask is None
-        else _read_only(np.asarray(mask, dtype=np.bool_).view(np.uint8), g.shape3)
-    )
+    # The new density goes where the old one is not (Workspace.phi_out), a buffer of
+    # the workspace's: kept, with its view in the kernel's shape, by the density's id.
+    out_phi = phi
+    phi_out = _NO_OUTPUT
+    if do_search and phi is not None:
+        out_phi = ws.phi_out(phi)
+        phi_out = _kept(g, "out", out_phi, lambda a: a.reshape(g.shape3))
     # The kernel's row loops are compiled noalias (_numba_kernel._NoAlias): what they
     # read must not share memory with what they write. A caller may hand in the
     # workspace's own output (the values of the last pass as a density, say): read a
     # copy then, which is also the density the result reports. The new density is
-    # never the old one (Workspace.phi_out).
+    # never the old one, and the masks read share memory with none of the workspace's
+    # buffers.
+    phi3 = g.no_phi
     if phi is not None:
-        read = _apart(phi3, g.labels, g.value)
-        if read is not phi3:
-            phi3, phi = read, read.reshape(grid.shape)
+        phi3 = _kept(g, "phi", phi, lambda a: _apart(_read_only(a, g.shape3), g.labels, g.value))
+        if not searching and g.kept.get(("phi", id(phi)), (None, None))[1] is not phi3:
+            out_phi = phi3.reshape(grid.shape)  # the copy it read
+    mask3 = g.no_mask
     if mask is not None:
-        mask3 = _apart(mask3, g.labels, g.value, phi_out)
+        mask3 = _kept(g, "mask", mask, lambda a: _apart(_mask_view(a, g.shape3), *ws.buffers()))
     fields = (phi3, g.labels, g.value, phi_out, mask3)
     flags = (team.log_space, has_phi, searching, mask is not None)
     if g.serial:
@@ -173,8 +221,12 @@ def numba_pass(
             config.CHUNKS_PER_THREAD * threads,
             threads,
         )
-    out_phi = phi_out.reshape(grid.shape) if searching else phi
     return ws.labels, ws.value, out_phi, s0, s1[:, 3 - d :], float(h_sum), h_agent
+
+
+def _mask_view(mask: NDArray, shape: tuple[int, ...]) -> NDArray[np.uint8]:
+    # A bool array is already 0/1 bytes: reading it as uint8 copies nothing.
+    return _read_only(np.asarray(mask, dtype=np.bool_).view(np.uint8), shape)
 
 
 def _apart(a: NDArray, *written: NDArray) -> NDArray:

@@ -81,6 +81,10 @@ class Workspace:
         #: on every pass costs a measurable share of the pass.
         self.prepared: dict[str, Any] = {}
 
+    def buffers(self) -> tuple[NDArray, ...]:
+        """Every array a pass with this workspace writes."""
+        return (self.labels, self.value, *self._phi)
+
     def phi_out(self, phi_in: NDArray[np.float64]) -> NDArray[np.float64]:
         if not self._phi:
             self._phi = [np.empty(self._shape), np.empty(self._shape)]
