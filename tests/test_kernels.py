@@ -30,6 +30,9 @@ def assert_same_pass(a, b):
     assert a.objective == pytest.approx(b.objective, rel=1e-9)
     np.testing.assert_allclose(a.objective_by_agent, b.objective_by_agent, rtol=1e-9, atol=1e-300)
     np.testing.assert_allclose(a.phi, b.phi, rtol=1e-12)
+    # The first moments may cancel to near zero: held to the largest of them.
+    scale = float(np.abs(b.gradient).max(initial=0.0))
+    np.testing.assert_allclose(a.gradient, b.gradient, rtol=1e-9, atol=1e-9 * scale + 1e-300)
 
 
 @pytest.mark.parametrize("ndim", [2, 3])
@@ -657,3 +660,45 @@ threading.Thread(target=later).start()
         [sys.executable, "-c", script], capture_output=True, text=True, timeout=120
     )
     assert (out.returncode, out.stdout.split()) == (0, ["done"]), out.stderr[-2000:]
+
+
+_sums = st.floats(-1e6, 1e6, allow_subnormal=True)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    n_chunks=st.integers(1, 9),
+    n_agents=st.integers(1, 6),
+    ndim=st.sampled_from([2, 3]),
+    data=st.data(),
+)
+def test_the_compiled_finish_equals_the_reference(n_chunks, n_agents, ndim, data):
+    """The kernel's _finish (the chunks' sums added up, times the cell volume, and the
+    centroids) against the reference's finish, on sums of either sign and masses of
+    zero, negative or tiny: what reaches the user from every numba pass."""
+    from gvsearch.core._numba_kernel import _finish
+    from gvsearch.core._reference import finish
+
+    def array(shape):
+        size = int(np.prod(shape))
+        return np.array(data.draw(st.lists(_sums, min_size=size, max_size=size))).reshape(shape)
+
+    s0, ha = array((n_chunks, n_agents)), array((n_chunks, n_agents))
+    s0[:, 0] = data.draw(st.sampled_from([0.0, -1.0, 1e-300, 5.0])) / n_chunks
+    s1, h = array((n_chunks, n_agents, 3)), array((n_chunks,))
+    pos3 = np.zeros((n_agents, 3))
+    pos3[:, 3 - ndim :] = array((n_agents, ndim))
+    if ndim == 2:
+        s1[:, :, 0] = 0.0  # a 2-D pass leaves the padded axis's sums at zero
+    dv = data.draw(st.sampled_from([1.0, 0.01, 1e-6, 3.7]))
+    moments = np.full((n_agents, 8), np.nan)
+    objective = _finish(s0, s1, h, ha, pos3, dv, moments)
+    pad = 3 - ndim
+    # Chunk after chunk, as the kernel adds them (numpy's sum may pair them otherwise).
+    s0, s1, h, ha = (functools.reduce(np.add, a) for a in (s0, s1, h, ha))
+    mass, cent, first, obj, share = finish(pos3[:, pad:], s0, s1[:, pad:], float(h), ha, dv)
+    np.testing.assert_array_equal(moments[:, 0], mass)
+    np.testing.assert_array_equal(moments[:, 2 + pad : 5], cent)
+    np.testing.assert_array_equal(moments[:, 5 + pad :], first)
+    np.testing.assert_array_equal(moments[:, 1], share)
+    assert objective == obj

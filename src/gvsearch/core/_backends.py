@@ -32,15 +32,17 @@ Backend = Literal["numba", "numpy"]
 
 
 class PassOutput(NamedTuple):
-    """What a backend returns (sums before multiplying by the cell volume)."""
+    """What a backend returns: a pass's labels and values, the density it searched, and
+    what :class:`~gvsearch.core._partition.PassResult` reports of each agent."""
 
     labels: NDArray[np.int32]
     value: NDArray[np.float64]
     phi: NDArray[np.float64] | None
-    s0: NDArray[np.float64]
-    s1: NDArray[np.float64]
-    h_sum: float
-    h_agent: NDArray[np.float64]  # h_sum over each agent's cells
+    mass: NDArray[np.float64]
+    centroids: NDArray[np.float64]
+    first_moment: NDArray[np.float64]
+    objective: float
+    objective_by_agent: NDArray[np.float64]
 
 
 class BackendWarning(UserWarning):
@@ -50,15 +52,15 @@ class BackendWarning(UserWarning):
 def _numpy(*args: Any) -> PassOutput:
     from ._reference import numpy_pass
 
-    return PassOutput(*numpy_pass(*args))
+    return numpy_pass(*args)
 
 
 def _numba(*args: Any) -> PassOutput:
-    return PassOutput(*_numba_pass()(*args))
+    return _numba_pass()(*args)
 
 
 @lru_cache(maxsize=1)
-def _numba_pass() -> Callable[..., tuple]:
+def _numba_pass() -> Callable[..., PassOutput]:
     # Imported once, on the first pass: an import statement per pass costs microseconds,
     # a measurable share of a pass on a small grid.
     from ._numba_backend import numba_pass

@@ -23,6 +23,7 @@ from numpy.typing import NDArray
 
 from ..space._grid import Grid
 from . import config
+from ._backends import PassOutput
 from ._team import Team, Workspace
 
 __all__ = ["load_kernel", "numba_pass"]
@@ -150,7 +151,7 @@ def numba_pass(
     do_search: bool,
     ws: Workspace | None = None,
 ):
-    """The fused, pruned pass; same outputs as :func:`numpy_pass`.
+    """The fused, pruned pass; same outputs as :func:`numpy_pass`, its reference.
 
     Cells outside ``mask`` are labelled :data:`OUTSIDE` by the kernel and count in no
     sum; their density is passed through unchanged (the callers set it to zero).
@@ -203,9 +204,10 @@ def numba_pass(
         mask3 = _kept(g, "mask", mask, lambda a: _apart(_mask_view(a, g.shape3), *ws.buffers()))
     fields = (phi3, g.labels, g.value, phi_out, mask3)
     flags = (team.log_space, has_phi, searching, mask is not None)
+    dv = grid.cell_volume
     if g.serial:
-        s0, s1, h_sum, h_agent = _kernel().fused_pass_serial(
-            g.geom, (pos3, *team.compiled), fields, flags
+        moments, objective = _kernel().fused_pass_serial(
+            g.geom, (pos3, *team.compiled), fields, flags, dv
         )
     else:
         import numba
@@ -213,15 +215,27 @@ def numba_pass(
         if config.NUM_THREADS is not None:
             numba.set_num_threads(config.NUM_THREADS)
         threads = numba.get_num_threads()
-        s0, s1, h_sum, h_agent = _kernel().fused_pass(
+        moments, objective = _kernel().fused_pass(
             g.geom,
             (pos3, *team.compiled),
             fields,
             flags,
             config.CHUNKS_PER_THREAD * threads,
             threads,
+            dv,
         )
-    return ws.labels, ws.value, out_phi, s0, s1[:, 3 - d :], float(h_sum), h_agent
+    # The kernel's moments (_finish) are 3-D: a 2-D grid's are its last two axes.
+    pad = 3 - d
+    return PassOutput(
+        ws.labels,
+        ws.value,
+        out_phi,
+        moments[:, 0],
+        moments[:, 2 + pad : 5],
+        moments[:, 5 + pad :],
+        objective,
+        moments[:, 1],
+    )
 
 
 def _mask_view(mask: NDArray, shape: tuple[int, ...]) -> NDArray[np.uint8]:

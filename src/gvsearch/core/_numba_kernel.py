@@ -1054,7 +1054,7 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
         )  # fmt: skip
 
 
-def fused_pass(geom, team, fields, flags, n_chunks, n_threads):
+def fused_pass(geom, team, fields, flags, n_chunks, n_threads, dv):
     """Label every cell and accumulate per-agent centroid sums, on ``n_threads`` threads.
 
     Two levels of pruning: each block of ``block`` tiles keeps the agents that can win
@@ -1090,16 +1090,16 @@ def fused_pass(geom, team, fields, flags, n_chunks, n_threads):
     n_threads : int
         Threads that share the chunks, the calling one included.
 
+    dv : float
+        The cell volume, which every sum is multiplied by (see :func:`_finish`).
+
     Returns
     -------
-    s0 : float64 array of shape (n_agents,)
-        Sum over each cell of ``phi_tilde``.
-    s1 : float64 array of shape (n_agents, 3)
-        Sum over each cell of ``phi_tilde * (q - p_i)``.
-    h_sum : float
-        Sum over assigned cells of ``phi * f_best`` (density before any search).
-    h_agent : float64 array of shape (n_agents,)
-        The same sum over each agent's cells.
+    moments : float64 array of shape (n_agents, 8)
+        Per agent, its generalized mass, its share of the objective, its generalized
+        centroid (3) and first moment (3), as :func:`_finish` computes them.
+    objective : float
+        The sum over assigned cells of ``phi * f_best * dv`` (density before any search).
     """
     ax, ay, az, tile, block = geom
     n_agents = team[0].shape[0]
@@ -1133,7 +1133,8 @@ def fused_pass(geom, team, fields, flags, n_chunks, n_threads):
         _wait(others)
     for f in others:
         f.result()
-    return part_s0.sum(axis=0), part_s1.sum(axis=0), part_h.sum(), part_ha.sum(axis=0)
+    moments = np.empty((n_agents, 8))
+    return moments, _finish(part_s0, part_s1, part_h, part_ha, team[0], dv, moments)
 
 
 class _Threads:
@@ -1212,7 +1213,7 @@ def _wait(futures: list[Future[None]]) -> None:
         raise pending
 
 
-def fused_pass_serial(geom, team, fields, flags):
+def fused_pass_serial(geom, team, fields, flags, dv):
     """:func:`fused_pass` on the calling thread: for small grids, where waking the pass
     threads costs more than the sweep itself.
 
@@ -1227,7 +1228,45 @@ def fused_pass_serial(geom, team, fields, flags):
     h_agent = np.zeros((1, n_agents))
     args = (0, 1, 1, geom, team, fields, flags, s0, s1, h_sum, h_agent)
     _sweep(*args, _LEAVES or _link(args))
-    return s0[0], s1[0], h_sum[0], h_agent[0]
+    moments = np.empty((n_agents, 8))
+    return moments, _finish(s0, s1, h_sum, h_agent, team[0], dv, moments)
+
+
+# Called from Python once a pass, after the sweep: in one compiled loop, not the dozen
+# numpy operations on arrays of a few agents that took a fifth of a pass on 100² cells.
+@numba.njit(cache=True, nogil=True, no_cfunc_wrapper=True, error_model="numpy")  # type: ignore[call-overload]
+def _finish(part_s0, part_s1, part_h, part_ha, pos, dv, out):
+    """The chunks' partial sums of a pass added up and turned into what it reports:
+    :func:`gvsearch.core._reference.finish` (the reference) for sums in chunks.
+
+    Writes into ``out[j]`` (shape (n_agents, 8)) agent j's mass ``s0 dv``, its share of
+    the objective, its centroid ``p + s1 / s0`` (``p`` where ``s0 <= 0``) and its first
+    moment ``s1 dv``, each 3-D, and returns the objective ``h dv``. (``out`` made by
+    the caller: numba's ``np.empty`` and a tuple returned took half its compile time.)
+    """
+    n_chunks, n_agents = part_s0.shape
+    h = 0.0
+    for c in range(n_chunks):
+        h += part_h[c]
+    for j in range(n_agents):
+        # Chunk after chunk: the same sums whatever the threads did when.
+        s0 = part_s0[0, j]
+        share = part_ha[0, j]
+        for c in range(1, n_chunks):
+            s0 += part_s0[c, j]
+            share += part_ha[c, j]
+        out[j, 0] = s0 * dv
+        out[j, 1] = share * dv
+        # Divided by inf where the mass is not positive (a density with negative values
+        # can make it so while s1 is not 0): the centroid is p itself then.
+        mass = s0 if s0 > 0 else math.inf
+        for k in range(3):
+            s1 = part_s1[0, j, k]
+            for c in range(1, n_chunks):
+                s1 += part_s1[c, j, k]
+            out[j, 2 + k] = pos[j, k] + s1 / mass
+            out[j, 5 + k] = s1 * dv
+    return h * dv
 
 
 def _array_type(dtype: types.Type, ndim: int = 1, *, readonly: bool = False) -> types.Array:
@@ -1263,6 +1302,12 @@ def _leaf_types() -> list[tuple[Any, tuple[types.Type, ...], types.Type]]:
     ]
 
 
+def _finish_types() -> tuple[types.Type, ...]:
+    """The argument types of every call of :func:`_finish`."""
+    af, af2 = _array_type(types.float64), _array_type(types.float64, 2)
+    return (af2, _array_type(types.float64, 3), af, af2, af2, types.float64, af2)
+
+
 def compile_leaves() -> None:
     """Compile the sweep's leaves into numba's cache: what a second process does while
     the first compiles the sweep, on a machine's first run (``_numba_backend``)."""
@@ -1286,7 +1331,8 @@ def _link(args: tuple) -> tuple[int, ...]:
     """The addresses of the leaves' compiled code, for the sweep's last argument.
 
     On the first pass of a process: the sweep compiled (or loaded) first, for the types
-    of ``args`` (its other arguments), then :data:`before_leaves`, then each leaf
+    of ``args`` (its other arguments), and :func:`_finish`, then :data:`before_leaves`,
+    then each leaf
     compiled or loaded from numba's cache, where a second process may have put it
     meanwhile. Idempotent, so that threads racing here get the same addresses.
     """
@@ -1297,6 +1343,9 @@ def _link(args: tuple) -> tuple[int, ...]:
     )
     if sweep_types not in _sweep.overloads:
         _sweep.compile(sweep_types)
+    # Python calls it after every sweep: compiled (or loaded) here, while a second
+    # process may still compile the leaves (0.3 s of a machine's first run).
+    _finish.compile(_finish_types())
     before_leaves()
     addresses = []
     for leaf, argtys, restype in leaves:

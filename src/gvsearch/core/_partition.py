@@ -327,22 +327,15 @@ def evaluate(
     grid = domain.grid
     impl = resolve_backend(backend, team, occluded=visible is not None)
     seen = () if visible is None else (visible,)
-    labels, value, phi_used, s0, s1, h_sum, h_agent = impl(
-        grid, pos, team, rho, domain.mask, search, workspace, *seen
-    )
-    dv = grid.cell_volume
-    # C = p where the mass is not positive (a density with negative values can make
-    # s0 <= 0 while s1 is not 0): dividing by inf keeps it.
-    cent = pos + s1 / np.where(s0 > 0, s0, np.inf)[:, None]
-    part = Partition(grid=grid, positions=pos, labels=labels, value=value)
+    out = impl(grid, pos, team, rho, domain.mask, search, workspace, *seen)
     return PassResult(
-        partition=part,
-        mass=s0 * dv,
-        centroids=cent,
-        objective=h_sum * dv,
-        objective_by_agent=h_agent * dv,
-        phi=phi_used,
-        _first_moment=s1 * dv,
+        partition=Partition(grid=grid, positions=pos, labels=out.labels, value=out.value),
+        mass=out.mass,
+        centroids=out.centroids,
+        objective=out.objective,
+        objective_by_agent=out.objective_by_agent,
+        phi=out.phi,
+        _first_moment=out.first_moment,
     )
 
 

@@ -10,10 +10,11 @@ from numpy.typing import NDArray
 
 from ..space._grid import Grid
 from . import config
+from ._backends import PassOutput
 from ._sensors import KIND_GAUSSIAN, Sensor
 from ._team import OUTSIDE, UNREACHED, Team
 
-__all__ = ["numpy_pass"]
+__all__ = ["finish", "numpy_pass"]
 
 
 def numpy_pass(
@@ -85,7 +86,47 @@ def numpy_pass(
             s0[i] += np.sum(w)
             s1[i] += w @ (q[sel] - pos[i])
     phi_used = phi_out.reshape(grid.shape) if do_search and phi is not None else phi
-    return labels.reshape(grid.shape), value.reshape(grid.shape), phi_used, s0, s1, h_sum, h_agent
+    moments = finish(pos, s0, s1, h_sum, h_agent, grid.cell_volume)
+    return PassOutput(labels.reshape(grid.shape), value.reshape(grid.shape), phi_used, *moments)
+
+
+def finish(
+    pos: NDArray[np.float64],
+    s0: NDArray[np.float64],
+    s1: NDArray[np.float64],
+    h_sum: float,
+    h_agent: NDArray[np.float64],
+    dv: float,
+) -> tuple[
+    NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], float, NDArray[np.float64]
+]:
+    """What a pass reports of each agent, from its sums over the cells (the reference of
+    the compiled kernel's ``_finish``).
+
+    Parameters
+    ----------
+    pos : ndarray of shape (n_agents, n_dims)
+    s0 : ndarray of shape (n_agents,)
+        Sum over each agent's cells of ``phi_tilde``.
+    s1 : ndarray of shape (n_agents, n_dims)
+        Sum over each agent's cells of ``phi_tilde * (q - p_i)``.
+    h_sum : float
+        Sum over assigned cells of ``phi * f_best``.
+    h_agent : ndarray of shape (n_agents,)
+        The same sum over each agent's cells.
+    dv : float
+        The cell volume.
+
+    Returns
+    -------
+    mass, centroids, first_moment, objective, objective_by_agent
+        ``M_i = s0 dv``, ``C_i = p_i + s1 / s0`` (``p_i`` where ``s0 <= 0``),
+        ``s1 dv``, ``h_sum dv`` and ``h_agent dv``.
+    """
+    # Divided by inf where the mass is not positive (a density with negative values can
+    # make s0 <= 0 while s1 is not 0): the centroid is p itself then.
+    cent = pos + s1 / np.where(s0 > 0, s0, np.inf)[:, None]
+    return s0 * dv, cent, s1 * dv, h_sum * dv, h_agent * dv
 
 
 def _rank(sensor: Sensor, r2: NDArray[np.float64]) -> NDArray[np.float64]:
