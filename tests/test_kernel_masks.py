@@ -145,3 +145,27 @@ def test_threaded_and_serial_kernels_agree(ndim, monkeypatch):
     assert np.array_equal(a.partition.labels, b.partition.labels)
     np.testing.assert_array_equal(a.phi, b.phi)
     np.testing.assert_allclose(a.centroids, b.centroids, rtol=1e-12)
+
+
+@pytest.mark.parametrize("ndim", [2, 3])
+@pytest.mark.parametrize("dense", [(16, 0), (5, 0), (7, 3), (16, 16)])
+def test_blocks_of_many_candidates_with_shorter_rows_agree(ndim, dense, monkeypatch):
+    """A block with more than config.DENSE_CANDIDATES candidates has tiles of
+    config.DENSE_ROW cells along the rows: every block (0), blocks of a few (3), and
+    the default on a team dense enough to have such blocks, with row lengths that do
+    not divide the block (5, 7), masked or not, searching or not."""
+    monkeypatch.setattr(config, "DENSE_ROW", dense[0])
+    monkeypatch.setattr(config, "DENSE_CANDIDATES", dense[1])
+    rng = np.random.default_rng([ndim, *dense])
+    grid = _grid(ndim)
+    for trial in range(4):
+        mask = _with_holes(grid, rng, n_holes=2) if trial % 2 else np.ones(grid.shape, bool)
+        domain = CellMask(grid, mask)
+        n = int(rng.integers(40, 90))
+        pos = domain.free_points(rng, n)
+        search = trial >= 2
+        team = random_team(rng, n, radius=trial == 1, quadratic=not search)
+        phi = rng.random(grid.shape)
+        a = gv.voronoi_pass(domain, pos, team, phi, search=search, backend="numba")
+        b = gv.voronoi_pass(domain, pos, team, phi, search=search, backend="numpy")
+        assert_same_pass(a, b)

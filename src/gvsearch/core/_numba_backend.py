@@ -68,7 +68,7 @@ class _Geometry(NamedTuple):
     """What the kernel needs of a grid and a workspace, prepared once per workspace."""
 
     shape3: tuple[int, ...]
-    geom: tuple[NDArray, ...]  # (ax, ay, az, tile, block), as fused_pass documents it
+    geom: tuple[NDArray, ...]  # (ax, ay, az, tile, block, dense), as fused_pass documents it
     labels: NDArray[np.int32]  # the workspace's buffers, in the padded 3-D shape
     value: NDArray[np.float64]
     no_phi: NDArray[np.float64]
@@ -89,11 +89,12 @@ def _geometry(grid: Grid, ws: Workspace) -> _Geometry:
     shape3 = pad + grid.shape
     tile = _sizes(pad + (config.TILE_2D if d == 2 else config.TILE_3D))
     block = _sizes(pad + (config.BLOCK_2D if d == 2 else config.BLOCK_3D))
+    dense = _sizes((config.DENSE_ROW, config.DENSE_CANDIDATES, 0))
     # A row of the kernel spans up to a block along the contiguous axis.
     no_phi, no_mask = _stand_ins(int(tile[2] * block[2]))
     return _Geometry(
         shape3=shape3,
-        geom=(*(_FLAT,) * (3 - d), *grid.axes, tile, block),
+        geom=(*(_FLAT,) * (3 - d), *grid.axes, tile, block, dense),
         labels=ws.labels.reshape(shape3),
         value=ws.value.reshape(shape3),
         no_phi=no_phi,
@@ -171,6 +172,8 @@ def numba_pass(
         config.BLOCK_2D,
         config.BLOCK_3D,
         config.PARALLEL_MIN_CELLS,
+        config.DENSE_ROW,
+        config.DENSE_CANDIDATES,
     )
     entry = ws.prepared.get("numba")
     if entry is None or entry[0] is not grid or entry[1] != tunables:

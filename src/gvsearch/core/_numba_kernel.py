@@ -755,7 +755,7 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
     ``phi * f_best``, into ``part_s0[c]`` and ``part_s1[c]`` each agent's centroid sums
     and into ``part_ha[c]`` its share of that sum.
 
-    ``geom`` is (ax, ay, az, tile, block), ``team`` (pos, kind, pa, pb, r2max),
+    ``geom`` is (ax, ay, az, tile, block, dense), ``team`` (pos, kind, pa, pb, r2max),
     ``fields`` (phi, labels, value, phi_out, mask) and ``flags`` (log_space,
     want_moments, do_search, has_mask), as :func:`fused_pass` documents them;
     ``leaves`` the addresses of the leaves' compiled code (:func:`_link`).
@@ -773,6 +773,7 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
     az = geom[2]
     tile = geom[3]
     block = geom[4]
+    dense = geom[5]
     pos = team[0]
     kind = team[1]
     pa = team[2]
@@ -810,8 +811,16 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
             narrowable &= kind[j] == KIND_QUADRATIC
     box = np.empty(6)
     n_row = tile[2]
+    # A block with more than dense[1] candidates has tiles of dense[0] cells along the
+    # rows, if that is shorter: with many agents shorter rows have fewer candidates
+    # each, and are not narrowed by dominance (_NARROW_MIN_ROW), which costs more than
+    # it saves there (1000 Gaussian agents on 1024² cells, one thread: 13.7 -> 12.8
+    # ms); with few, longer rows have fewer ends (32 Quadratic agents 3.0 -> 3.4 ms
+    # with short rows everywhere).
+    dense_row = min(dense[0], n_row)
+    n_tz = (bz + dense_row - 1) // dense_row  # tiles along the rows of a block, at most
     # Rows of a block: segments of its rows, one per tile along the contiguous axis.
-    max_seg = bx * by * block[2]
+    max_seg = bx * by * n_tz
     seg_lo = np.empty(max_seg, dtype=np.int64)
     seg_z0 = np.empty(max_seg, dtype=np.int64)
     seg_n = np.empty(max_seg, dtype=np.int64)
@@ -830,7 +839,7 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
     mode = np.empty(n_agents, dtype=np.int64)
     erow = np.empty((n_agents, bz))
     # The block whose tiles erow[j, zt-th tile's cells] was computed for, per agent.
-    erow_block = np.empty((n_agents, block[2]), dtype=np.int64)
+    erow_block = np.empty((n_agents, n_tz), dtype=np.int64)
     # Rows of several candidates are a tile long; rows of one may span the block.
     best = np.empty((2, n_row))
     slot = np.empty((2, n_row), dtype=np.int64)
@@ -842,7 +851,7 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
     for j in range(n_agents):
         everyone[j] = j
         mode[j] = 0
-        for t in range(block[2]):
+        for t in range(n_tz):
             erow_block[j, t] = -1
     for z in range(n_row):
         w[z] = 0.0
@@ -890,6 +899,7 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
             cands_at, everyone, n_agents, box, pos, kind, pa, pb, r2max, log_space, narrowable,
             bidx, ub,
         )  # fmt: skip
+        tz = dense_row if nb > dense[1] else n_row
         # Typed int64 from the start: a literal 0 reaching _tile while numba infers
         # the loop's types compiles a specialization of it for the literal, seconds
         # of a first run for code that never runs.
@@ -902,8 +912,8 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
                 y1 = min(y0 + tile[1], by1)
                 for t in range((x1 - x0) * (y1 - y0)):
                     row_seg[t] = -1
-                for z0 in range(bz0, bz1, tile[2]):
-                    z1 = min(z0 + tile[2], bz1)
+                for z0 in range(bz0, bz1, tz):
+                    z1 = min(z0 + tz, bz1)
                     check_mask = False
                     if has_mask:
                         inside = _call_count_inside(inside_at, mask, x0, x1, y0, y1, z0, z1)
@@ -921,7 +931,7 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
                     if nt == 0 and not check_mask:
                         _call_fill(fill_at, fields, do_search, unreached, x0, x1, y0, y1, z0, z1)
                         continue
-                    zt = (z0 - bz0) // tile[2]  # the tile's column in its block's erow
+                    zt = (z0 - bz0) // tz  # the tile's column in its block's erow
                     narrow_rows = narrowable and z1 - z0 >= _NARROW_MIN_ROW
                     for m in range(nt):
                         j = tidx[m]
@@ -1068,12 +1078,13 @@ def fused_pass(geom, team, fields, flags, n_chunks, n_threads, dv):
 
     Parameters
     ----------
-    geom : tuple (ax, ay, az, tile, block)
+    geom : tuple (ax, ay, az, tile, block, dense)
         ``ax, ay, az``: float64 cell-centre coordinates along each axis (``ax = [0.0]``
         for 2-D grids, padded in front); the kernel never recomputes a centre, so bounds
         and distances use the very same numbers as the numpy reference. ``tile,
         block``: int64 arrays of shape (3,), cells per tile and tiles per block along
-        each axis.
+        each axis. ``dense``: int64 array ``(cells, candidates)``, the tiles' length
+        along the rows in a block with more than ``candidates`` candidates.
     team : tuple (pos, kind, pa, pb, r2max)
         ``pos`` float64 of shape (n_agents, 3); the others of shape (n_agents,): sensor
         family code, its two parameters and squared range (inf if unlimited).
@@ -1101,7 +1112,7 @@ def fused_pass(geom, team, fields, flags, n_chunks, n_threads, dv):
     objective : float
         The sum over assigned cells of ``phi * f_best * dv`` (density before any search).
     """
-    ax, ay, az, tile, block = geom
+    ax, ay, az, tile, block, _ = geom
     n_agents = team[0].shape[0]
     n_blocks = 1
     for k, n in enumerate((ax.size, ay.size, az.size)):
