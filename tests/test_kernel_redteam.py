@@ -362,24 +362,6 @@ def test_backends_agree_on_extreme_and_tied_teams(seed):
     assert np.array_equal(a.partition.labels, b.partition.labels)
 
 
-class _MaskedSquare(Domain):
-    """A grid with a mask the test changes in place between passes."""
-
-    def __init__(self, grid):
-        self.grid = grid
-        self._mask = np.ones(grid.shape, dtype=bool)
-
-    @property
-    def mask(self):
-        return self._mask
-
-    def contains(self, points):
-        return np.ones(len(points), dtype=bool)
-
-    def project(self, points):
-        return np.asarray(points, dtype=float)
-
-
 @pytest.mark.parametrize("serial", [True, False])
 def test_arrays_changed_in_place_between_passes_are_read_as_they_are_now(monkeypatch, serial):
     """numba_pass keeps its views of the density and mask it read, by the arrays' ids
@@ -389,7 +371,7 @@ def test_arrays_changed_in_place_between_passes_are_read_as_they_are_now(monkeyp
     monkeypatch.setattr(config, "PARALLEL_MIN_CELLS", 1 << 30 if serial else 1)
     seen = _overlaps_seen(monkeypatch)
     grid = gv.Grid.square(10.0, 96)
-    dom = _MaskedSquare(grid)
+    dom = _Holes(grid, np.ones(grid.shape, dtype=bool))  # its mask changed in place below
     rng = np.random.default_rng(5)
     pos = rng.uniform(1, 9, (6, 2))
     team = Team([gv.GaussianSensor(0.8, float(a)) for a in rng.uniform(0.05, 0.6, 6)])

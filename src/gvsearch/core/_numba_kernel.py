@@ -438,6 +438,38 @@ def _node(mode, a, b, r2, eb, er, fe):
 
 
 @numba.njit(cache=True, inline="always")
+def _cell(z, cz, base, r2max):
+    """A cell of a row at ``z``: its offset from the agent along the row, its squared
+    distance (``base``, the row's along the fixed axes, first: see _tile) and whether
+    the agent's range reaches it."""
+    d = z - cz
+    r2 = base + d * d
+    return d, r2, r2 <= r2max
+
+
+@numba.njit(cache=True, inline="always")
+def _searched(rho, f, do_search):
+    """The search update of one cell (eq. ``phiupdate_het``): what the search removes,
+    ``rho f``, the density after it, and the density the centroid sums weigh (the new
+    one when searching)."""
+    removed = rho * f
+    after = rho - removed
+    return removed, after, after if do_search else rho
+
+
+@numba.njit(cache=True, inline="always")
+def _ranked(m, sc, f, b0, s_prev, f_prev):
+    """One cell's ranking after candidate ``m`` (score ``sc``, value ``f``): the better of
+    it and the ranking so far (``b0, s_prev, f_prev``; nothing for m = 0). Only a
+    strictly better score replaces the best, so that ties go to the lowest index."""
+    b0 = _NEG_INF if m == 0 else b0
+    s_prev = -1 if m == 0 else s_prev
+    f_prev = 0.0 if m == 0 else f_prev
+    better = sc > b0
+    return (sc if better else b0), (m if better else s_prev), (f if better else f_prev)
+
+
+@numba.njit(cache=True, inline="always")
 def _label(agent, own, inside):
     # agent if own, else UNREACHED inside the mask and OUTSIDE outside it: selections of
     # int32, the labels' own width (64-bit arithmetic narrowed to 32 bits took twice the
@@ -531,9 +563,7 @@ def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, qx, qy, az, bz0, c_age
                     # one thread: 3.5 -> 3.1 ms).
                     for i in range(n):
                         k = np.uint64(i)
-                        d = az[uz0 + k] - cz
-                        r2 = bs + d * d
-                        own = r2 <= rm
+                        d, r2, own = _cell(az[uz0 + k], cz, bs, rm)
                         labels[lo + k] = _label(j, own, True)
                         f = -r2 if own else 0.0
                         value[lo + k] = f
@@ -547,39 +577,28 @@ def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, qx, qy, az, bz0, c_age
                     # loads and the quadratic case (the 100² search pass 72 -> 67 us).
                     for i in range(n):
                         k = np.uint64(i)
-                        d = az[uz0 + k] - cz
-                        r2 = bs + d * d
-                        own = r2 <= rm
+                        d, r2, own = _cell(az[uz0 + k], cz, bs, rm)
                         labels[lo + k] = _label(j, own, True)
                         f = e * erow[j, ez + k]
                         f = f if own else 0.0
                         value[lo + k] = f
-                        rho = phi[po + k]
-                        rem = rho * f
+                        rem, phi_out[oo + k], rho = _searched(phi[po + k], f, do_search)
                         row_removed += rem
-                        after = rho - rem
-                        phi_out[oo + k] = after
-                        rho = after if do_search else rho
                         v = rho * f
                         a0 += v
                         a1 += v * d
                 else:
                     for i in range(n):
                         k = np.uint64(i)
-                        d = az[uz0 + k] - cz
-                        r2 = bs + d * d
+                        d, r2, reached = _cell(az[uz0 + k], cz, bs, rm)
                         _, f = _node(md, am, bm, r2, e, erow[j, ez + k], fe[k])
                         inside = mask[mo + k] != 0
-                        own = (r2 <= rm) & inside
+                        own = reached & inside
                         labels[lo + k] = _label(j, own, inside)
                         f = f if own else 0.0
                         value[lo + k] = f
-                        rho = phi[po + k]
-                        rem = rho * f
+                        rem, phi_out[oo + k], rho = _searched(phi[po + k], f, do_search)
                         row_removed += rem
-                        after = rho - rem
-                        phi_out[oo + k] = after
-                        rho = after if do_search else rho
                         # The weight rho for a quadratic sensor, rho * f for a Gaussian
                         # one (whose factor alpha is applied below).
                         v = rho if md == _QUADRATIC else rho * f
@@ -605,32 +624,20 @@ def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, qx, qy, az, bz0, c_age
                 # score (1000 Quadratic agents, one thread: 12.5 -> 11.9 ms).
                 for i in range(n):
                     k = np.uint64(i)
-                    d = az[uz0 + k] - cz
-                    r2 = bs + d * d
-                    sc = -r2 if r2 <= rm else _NEG_INF
-                    b0, s_prev, f_prev = best[src, k], slot[src, k], fval[src, k]
-                    b0 = _NEG_INF if m == 0 else b0
-                    s_prev = -1 if m == 0 else s_prev
-                    f_prev = 0.0 if m == 0 else f_prev
-                    better = sc > b0
-                    best[dst, k] = sc if better else b0
-                    slot[dst, k] = m if better else s_prev
-                    fval[dst, k] = sc if better else f_prev
+                    _, r2, reached = _cell(az[uz0 + k], cz, bs, rm)
+                    sc = -r2 if reached else _NEG_INF
+                    best[dst, k], slot[dst, k], fval[dst, k] = _ranked(
+                        m, sc, sc, best[src, k], slot[src, k], fval[src, k]
+                    )
             else:
                 for i in range(n):
                     k = np.uint64(i)
-                    d = az[uz0 + k] - cz
-                    r2 = bs + d * d
+                    _, r2, reached = _cell(az[uz0 + k], cz, bs, rm)
                     sc, f = _node(md, am, bm, r2, e, erow[j, ez + k], fe[k])
-                    sc = sc if r2 <= rm else _NEG_INF
-                    b0, s_prev, f_prev = best[src, k], slot[src, k], fval[src, k]
-                    b0 = _NEG_INF if m == 0 else b0
-                    s_prev = -1 if m == 0 else s_prev
-                    f_prev = 0.0 if m == 0 else f_prev
-                    better = sc > b0
-                    best[dst, k] = sc if better else b0
-                    slot[dst, k] = m if better else s_prev
-                    fval[dst, k] = f if better else f_prev
+                    sc = sc if reached else _NEG_INF
+                    best[dst, k], slot[dst, k], fval[dst, k] = _ranked(
+                        m, sc, f, best[src, k], slot[src, k], fval[src, k]
+                    )
         if nr <= 1:
             continue
         p = (nr - 1) % 2
@@ -644,13 +651,9 @@ def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, qx, qy, az, bz0, c_age
             f = f if inside else 0.0
             value[lo + k] = f
             fval[p, k] = f
-            rho = phi[po + k]
-            rem = rho * f
+            rem, phi_out[oo + k], w[k] = _searched(phi[po + k], f, do_search)
             removed += rem
             fe[k] = rem  # free once the row is ranked: each cell's share, summed below
-            after = rho - rem
-            phi_out[oo + k] = after
-            w[k] = after if do_search else rho
         if not want_moments:
             continue
         for m in range(nr):
