@@ -913,10 +913,17 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
             x1 = min(x0 + tile[0], bx1)
             for y0 in range(by0, by1, tile[1]):
                 y1 = min(y0 + tile[1], by1)
-                for t in range((x1 - x0) * (y1 - y0)):
+                n_rows = (x1 - x0) * (y1 - y0)
+                for t in range(n_rows):
                     row_seg[t] = -1
+                # The agent (and its mode) of the tile before along the rows where that
+                # tile had it as its only candidate and no mask to test: each of its
+                # rows then ended in a segment of that agent alone; -1 otherwise.
+                alone = np.int64(-1)
+                alone_mode = np.int64(-1)
                 for z0 in range(bz0, bz1, tz):
                     z1 = min(z0 + tz, bz1)
+                    previous, alone = alone, np.int64(-1)
                     check_mask = False
                     if has_mask:
                         inside = _call_count_inside(inside_at, mask, x0, x1, y0, y1, z0, z1)
@@ -954,8 +961,18 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
                             for iz in range(z0, z1):
                                 d = az[iz] - pz
                                 erow[j, iz - bz0] = math.exp(-pb[j] * (d * d))
-                    if used + (x1 - x0) * (y1 - y0) * max(nt, 1) > cap:
-                        need = used + (x1 - x0) * (y1 - y0) * max(nt, 1)
+                    if nt == 1 and not check_mask:
+                        j = tidx[0]
+                        if j == previous and mode[j] == alone_mode:
+                            # The same single agent as the tile before: every row's
+                            # segment grows, as the row loop below would find row by row.
+                            for t in range(n_rows):
+                                seg_n[row_seg[t]] += z1 - z0
+                            alone = j
+                            continue
+                        alone, alone_mode = j, mode[j]
+                    if used + n_rows * max(nt, 1) > cap:
+                        need = used + n_rows * max(nt, 1)
                         break
                     for ix in range(x0, x1):
                         for iy in range(y0, y1):
