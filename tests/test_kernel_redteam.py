@@ -174,9 +174,9 @@ def _overlaps_seen(monkeypatch):
             check(fields, flags)
             return kernel.fused_pass(geom, team, fields, flags, *rest)
 
-        def fused_pass_serial(self, geom, team, fields, flags, dv):
+        def fused_pass_serial(self, geom, team, fields, flags, dv, out):
             check(fields, flags)
-            return kernel.fused_pass_serial(geom, team, fields, flags, dv)
+            return kernel.fused_pass_serial(geom, team, fields, flags, dv, out)
 
     monkeypatch.setattr(_numba_backend, "_kernel", lambda: Proxy())
     return seen
@@ -402,11 +402,15 @@ def test_arrays_changed_in_place_between_passes_are_read_as_they_are_now(monkeyp
 
 
 def test_a_workspace_keeps_views_of_a_few_arrays_only():
+    """Of the caller's arrays, the last density and mask; of its own, its two density
+    buffers, read and written: six views at most, however many arrays pass through."""
     grid = gv.Grid.square(10.0, 32)
     team = Team([gv.GaussianSensor(0.8, 0.3)] * 2)
     ws = Workspace(grid)
     pos = np.array([[2.0, 2.0], [7.0, 6.0]])
-    for _ in range(3 * _numba_backend._KEPT):
-        evaluate(as_domain(grid), pos, team, grid.uniform(), search=True, backend="numba",
-                 workspace=ws)  # fmt: skip
-    assert 0 < len(ws.prepared["numba"][2].kept) <= _numba_backend._KEPT
+    dom = _Holes(grid, np.ones(grid.shape, dtype=bool))
+    for _ in range(12):
+        got = evaluate(dom, pos, team, grid.uniform(), search=True, backend="numba", workspace=ws)
+        for _ in range(3):  # a search's result handed back: the workspace's own buffers
+            got = evaluate(dom, pos, team, got.phi, search=True, backend="numba", workspace=ws)
+    assert 0 < len(ws.prepared["numba"][2].kept) <= 6

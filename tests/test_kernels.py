@@ -691,14 +691,15 @@ def test_the_compiled_finish_equals_the_reference(n_chunks, n_agents, ndim, data
     if ndim == 2:
         s1[:, :, 0] = 0.0  # a 2-D pass leaves the padded axis's sums at zero
     dv = data.draw(st.sampled_from([1.0, 0.01, 1e-6, 3.7]))
-    moments = np.full((n_agents, 8), np.nan)
-    objective = _finish(s0, s1, h, ha, pos3, dv, moments)
+    out = np.full(n_agents * (2 + 2 * ndim), np.nan)
+    objective = _finish(s0, s1, h, ha, pos3, dv, out)
+    n = n_agents
     pad = 3 - ndim
     # Chunk after chunk, as the kernel adds them (numpy's sum may pair them otherwise).
     s0, s1, h, ha = (functools.reduce(np.add, a) for a in (s0, s1, h, ha))
     mass, cent, first, obj, share = finish(pos3[:, pad:], s0, s1[:, pad:], float(h), ha, dv)
-    np.testing.assert_array_equal(moments[:, 0], mass)
-    np.testing.assert_array_equal(moments[:, 2 + pad : 5], cent)
-    np.testing.assert_array_equal(moments[:, 5 + pad :], first)
-    np.testing.assert_array_equal(moments[:, 1], share)
+    np.testing.assert_array_equal(out[:n], mass)
+    np.testing.assert_array_equal(out[n : 2 * n], share)
+    np.testing.assert_array_equal(out[2 * n : (2 + ndim) * n].reshape(n, ndim), cent)
+    np.testing.assert_array_equal(out[(2 + ndim) * n :].reshape(n, ndim), first)
     assert objective == obj

@@ -89,6 +89,10 @@ def _geometry(grid: Grid, ws: Workspace) -> _Geometry:
     shape3 = pad + grid.shape
     tile = _sizes(pad + (config.TILE_2D if d == 2 else config.TILE_3D))
     block = _sizes(pad + (config.BLOCK_2D if d == 2 else config.BLOCK_3D))
+    if not (isinstance(config.DENSE_ROW, int) and config.DENSE_ROW >= 1):
+        raise ValueError(
+            f"config.DENSE_ROW must be a number of cells, 1 or more, got {config.DENSE_ROW!r}"
+        )
     dense = _sizes((config.DENSE_ROW, config.DENSE_CANDIDATES, 0))
     # A row of the kernel spans up to a block along the contiguous axis.
     no_phi, no_mask = _stand_ins(int(tile[2] * block[2]))
@@ -105,12 +109,9 @@ def _geometry(grid: Grid, ws: Workspace) -> _Geometry:
     )
 
 
-#: Views a workspace's geometry keeps at most (_kept): a search's two density buffers,
-#: each read and written, the caller's density and mask, and a few more.
-_KEPT = 8
-
-
-def _kept(g: _Geometry, use: str, src: NDArray, view: Callable[[NDArray], NDArray]) -> NDArray:
+def _kept(
+    g: _Geometry, use: str, src: NDArray, view: Callable[[NDArray], NDArray], own: bool
+) -> NDArray:
     """``view(src)``, or the view it gave for this very array and ``use`` on an earlier
     pass.
 
@@ -118,19 +119,19 @@ def _kept(g: _Geometry, use: str, src: NDArray, view: Callable[[NDArray], NDArra
     memory with what the pass writes) is a measurable share of a pass, and a caller
     hands in the same arrays pass after pass: a domain's mask, the density a search
     wrote last. Only views of ``src``'s own memory are kept, never copies, so that a
-    kept view reads what ``src`` holds now; ``view`` returns a copy where reading
-    ``src`` itself would not do. The kept entry holds ``src`` itself, so that its id
-    names no other array while it is kept.
+    kept view reads what ``src`` holds now. A view holds its array's memory, so of the
+    caller's arrays only the last one of each ``use`` is kept (a workspace holds on to
+    no more than that); of the workspace's ``own`` buffers, each.
     """
-    key = (use, id(src))
+    key = (use, id(src) if own else 0)
     hit = g.kept.get(key)
     if hit is not None and hit[0] is src:
         return hit[1]
     out = view(src)
     if np.may_share_memory(out, src):
-        if len(g.kept) >= _KEPT:
-            g.kept.clear()
         g.kept[key] = (src, out)
+    else:
+        g.kept.pop(key, None)  # nor the array the last pass read
     return out
 
 
@@ -185,12 +186,12 @@ def numba_pass(
     has_phi = phi is not None
     searching = do_search and has_phi
     # The new density goes where the old one is not (Workspace.phi_out), a buffer of
-    # the workspace's: kept, with its view in the kernel's shape, by the density's id.
+    # the workspace's, whose view in the kernel's shape is kept.
     out_phi = phi
     phi_out = _NO_OUTPUT
     if do_search and phi is not None:
         out_phi = ws.phi_out(phi)
-        phi_out = _kept(g, "out", out_phi, lambda a: a.reshape(g.shape3))
+        phi_out = _kept(g, "out", out_phi, lambda a: a.reshape(g.shape3), own=True)
     # The kernel's row loops are compiled noalias (_numba_kernel._NoAlias): what they
     # read must not share memory with what they write. A caller may hand in the
     # workspace's own output (the values of the last pass as a density, say): read a
@@ -199,18 +200,31 @@ def numba_pass(
     # buffers.
     phi3 = g.no_phi
     if phi is not None:
-        phi3 = _kept(g, "phi", phi, lambda a: _apart(_read_only(a, g.shape3), g.labels, g.value))
-        if not searching and g.kept.get(("phi", id(phi)), (None, None))[1] is not phi3:
-            out_phi = phi3.reshape(grid.shape)  # the copy it read
+        copied = []
+
+        def read(a: NDArray) -> NDArray:
+            view = _read_only(a, g.shape3)
+            out = _apart(view, g.labels, g.value)
+            if out is not view:
+                copied.append(out)
+            return out
+
+        phi3 = _kept(g, "phi", phi, read, own=ws.owns(phi))
+        if copied and not searching:
+            out_phi = phi3.reshape(grid.shape)
     mask3 = g.no_mask
     if mask is not None:
-        mask3 = _kept(g, "mask", mask, lambda a: _apart(_mask_view(a, g.shape3), *ws.buffers()))
+        mask3 = _kept(
+            g, "mask", mask, lambda a: _apart(_mask_view(a, g.shape3), *ws.buffers()), own=False
+        )
     fields = (phi3, g.labels, g.value, phi_out, mask3)
     flags = (team.log_space, has_phi, searching, mask is not None)
     dv = grid.cell_volume
+    n = pos.shape[0]
+    out = np.empty(n * (2 + 2 * d))  # laid out by _numba_kernel._finish
     if g.serial:
-        moments, objective = _kernel().fused_pass_serial(
-            g.geom, (pos3, *team.compiled), fields, flags, dv
+        objective = _kernel().fused_pass_serial(
+            g.geom, (pos3, *team.compiled), fields, flags, dv, out
         )
     else:
         import numba
@@ -218,7 +232,7 @@ def numba_pass(
         if config.NUM_THREADS is not None:
             numba.set_num_threads(config.NUM_THREADS)
         threads = numba.get_num_threads()
-        moments, objective = _kernel().fused_pass(
+        objective = _kernel().fused_pass(
             g.geom,
             (pos3, *team.compiled),
             fields,
@@ -226,18 +240,17 @@ def numba_pass(
             config.CHUNKS_PER_THREAD * threads,
             threads,
             dv,
+            out,
         )
-    # The kernel's moments (_finish) are 3-D: a 2-D grid's are its last two axes.
-    pad = 3 - d
     return PassOutput(
         ws.labels,
         ws.value,
         out_phi,
-        moments[:, 0],
-        moments[:, 2 + pad : 5],
-        moments[:, 5 + pad :],
+        out[:n],
+        out[2 * n : (2 + d) * n].reshape(n, d),
+        out[(2 + d) * n :].reshape(n, d),
         objective,
-        moments[:, 1],
+        out[n : 2 * n],
     )
 
 

@@ -1084,7 +1084,7 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
         )  # fmt: skip
 
 
-def fused_pass(geom, team, fields, flags, n_chunks, n_threads, dv):
+def fused_pass(geom, team, fields, flags, n_chunks, n_threads, dv, out):
     """Label every cell and accumulate per-agent centroid sums, on ``n_threads`` threads.
 
     Two levels of pruning: each block of ``block`` tiles keeps the agents that can win
@@ -1123,12 +1123,12 @@ def fused_pass(geom, team, fields, flags, n_chunks, n_threads, dv):
 
     dv : float
         The cell volume, which every sum is multiplied by (see :func:`_finish`).
+    out : float64 array of shape (n_agents * (2 + 2 * n_dims),)
+        Receives each agent's generalized mass, its share of the objective, its
+        generalized centroid and its first moment, as :func:`_finish` lays them out.
 
     Returns
     -------
-    moments : float64 array of shape (n_agents, 8)
-        Per agent, its generalized mass, its share of the objective, its generalized
-        centroid (3) and first moment (3), as :func:`_finish` computes them.
     objective : float
         The sum over assigned cells of ``phi * f_best * dv`` (density before any search).
     """
@@ -1164,8 +1164,7 @@ def fused_pass(geom, team, fields, flags, n_chunks, n_threads, dv):
         _wait(others)
     for f in others:
         f.result()
-    moments = np.empty((n_agents, 8))
-    return moments, _finish(part_s0, part_s1, part_h, part_ha, team[0], dv, moments)
+    return _finish(part_s0, part_s1, part_h, part_ha, team[0], dv, out)
 
 
 class _Threads:
@@ -1244,7 +1243,7 @@ def _wait(futures: list[Future[None]]) -> None:
         raise pending
 
 
-def fused_pass_serial(geom, team, fields, flags, dv):
+def fused_pass_serial(geom, team, fields, flags, dv, out):
     """:func:`fused_pass` on the calling thread: for small grids, where waking the pass
     threads costs more than the sweep itself.
 
@@ -1259,8 +1258,7 @@ def fused_pass_serial(geom, team, fields, flags, dv):
     h_agent = np.zeros((1, n_agents))
     args = (0, 1, 1, geom, team, fields, flags, s0, s1, h_sum, h_agent)
     _sweep(*args, _LEAVES or _link(args))
-    moments = np.empty((n_agents, 8))
-    return moments, _finish(s0, s1, h_sum, h_agent, team[0], dv, moments)
+    return _finish(s0, s1, h_sum, h_agent, team[0], dv, out)
 
 
 # Called from Python once a pass, after the sweep: in one compiled loop, not the dozen
@@ -1270,12 +1268,18 @@ def _finish(part_s0, part_s1, part_h, part_ha, pos, dv, out):
     """The chunks' partial sums of a pass added up and turned into what it reports:
     :func:`gvsearch.core._reference.finish` (the reference) for sums in chunks.
 
-    Writes into ``out[j]`` (shape (n_agents, 8)) agent j's mass ``s0 dv``, its share of
-    the objective, its centroid ``p + s1 / s0`` (``p`` where ``s0 <= 0``) and its first
-    moment ``s1 dv``, each 3-D, and returns the objective ``h dv``. (``out`` made by
-    the caller: numba's ``np.empty`` and a tuple returned took half its compile time.)
+    Writes into ``out``, one after another, the agents' masses ``s0 dv``, their shares
+    of the objective, their centroids ``p + s1 / s0`` (``p`` where ``s0 <= 0``) and
+    their first moments ``s1 dv``, each of the last two ``(n_agents, n_dims)`` in C
+    order, the grid's ``n_dims`` last of the kernel's three axes; returns the objective
+    ``h dv``. So that each is a C-contiguous piece of ``out``, as arrays made by numpy
+    would be; ``out`` is made by the caller (numba's ``np.empty`` and a tuple returned
+    took half its compile time).
     """
     n_chunks, n_agents = part_s0.shape
+    d = (out.size // n_agents - 2) // 2
+    cent = 2 * n_agents  # where the centroids start in out, and the first moments
+    first = cent + n_agents * d
     h = 0.0
     for c in range(n_chunks):
         h += part_h[c]
@@ -1286,17 +1290,18 @@ def _finish(part_s0, part_s1, part_h, part_ha, pos, dv, out):
         for c in range(1, n_chunks):
             s0 += part_s0[c, j]
             share += part_ha[c, j]
-        out[j, 0] = s0 * dv
-        out[j, 1] = share * dv
+        out[j] = s0 * dv
+        out[n_agents + j] = share * dv
         # Divided by inf where the mass is not positive (a density with negative values
         # can make it so while s1 is not 0): the centroid is p itself then.
         mass = s0 if s0 > 0 else math.inf
-        for k in range(3):
-            s1 = part_s1[0, j, k]
+        for k in range(d):
+            a = 3 - d + k  # the kernel's axis of the grid's axis k
+            s1 = part_s1[0, j, a]
             for c in range(1, n_chunks):
-                s1 += part_s1[c, j, k]
-            out[j, 2 + k] = pos[j, k] + s1 / mass
-            out[j, 5 + k] = s1 * dv
+                s1 += part_s1[c, j, a]
+            out[cent + j * d + k] = pos[j, a] + s1 / mass
+            out[first + j * d + k] = s1 * dv
     return h * dv
 
 
@@ -1336,7 +1341,7 @@ def _leaf_types() -> list[tuple[Any, tuple[types.Type, ...], types.Type]]:
 def _finish_types() -> tuple[types.Type, ...]:
     """The argument types of every call of :func:`_finish`."""
     af, af2 = _array_type(types.float64), _array_type(types.float64, 2)
-    return (af2, _array_type(types.float64, 3), af, af2, af2, types.float64, af2)
+    return (af2, _array_type(types.float64, 3), af, af2, af2, types.float64, af)
 
 
 def compile_leaves() -> None:

@@ -85,6 +85,10 @@ class Workspace:
         """Every array a pass with this workspace writes."""
         return (self.labels, self.value, *self._phi)
 
+    def owns(self, a: NDArray) -> bool:
+        """Whether ``a`` is one of the density buffers a search with it writes."""
+        return any(a is b for b in self._phi)
+
     def phi_out(self, phi_in: NDArray[np.float64]) -> NDArray[np.float64]:
         if not self._phi:
             self._phi = [np.empty(self._shape), np.empty(self._shape)]
