@@ -68,7 +68,9 @@ class Workspace:
     A pass run with a workspace returns arrays that the next pass overwrites; the
     density of a search alternates between two buffers so that input and output differ.
     So one workspace serves one thread: passes that run at once in several threads
-    (each pass itself may use several) need a workspace each, or none.
+    (each pass itself may use several) need a workspace each, or none. It keeps the
+    views its last pass made of the caller's density and mask, and so those arrays,
+    until a pass reads others or the workspace goes.
     """
 
     def __init__(self, grid: Grid) -> None:
