@@ -364,8 +364,8 @@ def test_backends_agree_on_extreme_and_tied_teams(seed):
 
 @pytest.mark.parametrize("serial", [True, False])
 def test_arrays_changed_in_place_between_passes_are_read_as_they_are_now(monkeypatch, serial):
-    """numba_pass keeps its views of the density and mask it read, by the arrays' ids
-    (_kept): a density and a mask changed in place between passes with one workspace,
+    """numba_pass keeps its views of the density and mask it read (_kept): a density
+    and a mask changed in place between passes with one workspace,
     a search's result handed back as the next density, and the workspace's own values
     as a density (a copy, never kept) must each be read as they are at the pass."""
     monkeypatch.setattr(config, "PARALLEL_MIN_CELLS", 1 << 30 if serial else 1)

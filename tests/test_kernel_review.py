@@ -21,10 +21,10 @@ _POS3 = np.array([[1.0, 1.0, 1.0], [3.0, 2.5, 2.0]])
 
 
 def test_a_workspace_does_not_keep_densities_the_caller_dropped_alive():
-    """_kept holds each density it kept a view of (so that its id names no other array):
-    up to _KEPT grid-sized arrays the caller no longer has stay alive in the workspace,
-    e.g. a simulation with detection="independent", whose density is a new array each
-    step. 3d4b46d kept none."""
+    """A workspace keeps the view of the caller's last density only (a view holds its
+    array's memory): densities the caller dropped before that are freed, as a
+    simulation with detection="independent", whose density is a new array each step,
+    needs. A first version of the kept views, by the arrays' ids, kept up to eight."""
     ws = Workspace(_GRID)
     refs = []
     for step in range(5):
@@ -38,9 +38,10 @@ def test_a_workspace_does_not_keep_densities_the_caller_dropped_alive():
 
 
 def test_a_non_contiguous_density_is_reported_as_the_callers_array():
-    """Without a search, PassResult.phi was the caller's density whenever the pass read
-    no copy of it for aliasing (3d4b46d); now a Fortran-ordered density comes back as
-    the kernel's read-only C copy."""
+    """Without a search, PassResult.phi is the caller's density itself unless the pass
+    read a copy of it because it shares memory with what the pass writes: a density the
+    kernel reads through a C-ordered copy (here a Fortran-ordered one) is still the
+    caller's (a first version of the kept views reported that read-only copy)."""
     ws = Workspace(_GRID)
     phi = np.asfortranarray(np.random.default_rng(0).random(_GRID.shape))
     res = evaluate(as_domain(_GRID), _POS, _TEAM, phi, search=False, backend="numba", workspace=ws)

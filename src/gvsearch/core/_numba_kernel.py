@@ -1368,9 +1368,8 @@ def _link(args: tuple) -> tuple[int, ...]:
 
     On the first pass of a process: the sweep compiled (or loaded) first, for the types
     of ``args`` (its other arguments), and :func:`_finish`, then :data:`before_leaves`,
-    then each leaf
-    compiled or loaded from numba's cache, where a second process may have put it
-    meanwhile. Idempotent, so that threads racing here get the same addresses.
+    then each leaf compiled or loaded from numba's cache, where a second process may
+    have put it meanwhile. Idempotent, so that threads racing here get the same addresses.
     """
     global _LEAVES
     leaves = _leaf_types()
