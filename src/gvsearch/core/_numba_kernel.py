@@ -540,6 +540,65 @@ def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, qx, qy, az, bz0, c_age
                 _prefetch(labels, u)
                 _prefetch(phi_out, u if do_search else zero)
         nr = count[r]
+        if (
+            nr == 2
+            and not has_mask
+            and c_mode[first] == c_mode[first + 1]
+            and (c_mode[first] == _SPLIT or (c_mode[first] == _QUADRATIC and not do_search))
+        ):
+            # Two candidates in one mode, both Gaussian in log space or both quadratic
+            # without search, and no mask: ranked, labelled, valued, searched and summed
+            # in one loop, where the general path below makes five passes over the row
+            # (two rankings, the labels, two sums). The same scores and values as
+            # _node, and _ranked's tie rule: the second candidate (the higher index)
+            # wins only where its score is strictly better.
+            split = c_mode[first] == _SPLIT
+            j0 = c_agent[first]
+            j1 = c_agent[first + 1]
+            cz0, bs0, e0, rm0 = pos[j0, 2], c_base[first], c_eb[first], r2max[j0]
+            cz1, bs1, e1, rm1 = pos[j1, 2], c_base[first + 1], c_eb[first + 1], r2max[j1]
+            # A quadratic sensor's score -r^2: a = 0, b = 1, as the dominance tests write it.
+            am0 = pa[j0] if split else 0.0
+            bm0 = pb[j0] if split else 1.0
+            am1 = pa[j1] if split else 0.0
+            bm1 = pb[j1] if split else 1.0
+            t0 = t1 = u0 = u1 = h0 = h1 = 0.0  # weights, first moments, shares
+            for i in range(n):
+                k = np.uint64(i)
+                z = az[uz0 + k]
+                d0, r20, reached0 = _cell(z, cz0, bs0, rm0)
+                d1, r21, reached1 = _cell(z, cz1, bs1, rm1)
+                sc0 = am0 - bm0 * r20 if reached0 else _NEG_INF
+                sc1 = am1 - bm1 * r21 if reached1 else _NEG_INF
+                second = sc1 > sc0  # so where the first is not reached and it is
+                own0 = reached0 & ~second
+                f0 = e0 * erow[j0, ez + k] if split else -r20
+                f1 = e1 * erow[j1, ez + k] if split else -r21
+                f = f1 if second else (f0 if own0 else 0.0)
+                labels[lo + k] = _label(j1 if second else j0, own0 | second, True)
+                value[lo + k] = f
+                rem, phi_out[oo + k], rho = _searched(phi[po + k], f, do_search)
+                v = rho * f if split else rho
+                v0 = v if own0 else 0.0
+                v1 = v if second else 0.0
+                t0 += v0
+                t1 += v1
+                u0 += v0 * d0
+                u1 += v1 * d1
+                h0 += rem if own0 else 0.0
+                h1 += rem if second else 0.0
+            removed += h0 + h1
+            if want_moments:
+                for q in range(2):
+                    j = j1 if q else j0
+                    a0 = t1 if q else t0
+                    by_agent[j] += h1 if q else h0
+                    g = pb[j] if kind[j] == KIND_GAUSSIAN else 1.0
+                    s0[j] += g * a0
+                    s1[j, 0] += g * a0 * (qx[r] - pos[j, 0])
+                    s1[j, 1] += g * a0 * (qy[r] - pos[j, 1])
+                    s1[j, 2] += g * (u1 if q else u0)
+            continue
         for m in range(max(nr, 1)):
             j = c_agent[first + m]
             md = c_mode[first + m]
