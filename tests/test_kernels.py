@@ -703,3 +703,21 @@ def test_the_compiled_finish_equals_the_reference(n_chunks, n_agents, ndim, data
     np.testing.assert_array_equal(out[2 * n : (2 + ndim) * n].reshape(n, ndim), cent)
     np.testing.assert_array_equal(out[(2 + ndim) * n :].reshape(n, ndim), first)
     assert objective == obj
+
+
+@settings(max_examples=500, deadline=None)
+@given(st.floats(-708.0, 709.0))
+@example(0.0)
+@example(-708.0)
+@example(709.0)
+@example(-700.0)
+@example(-0.5 * np.log(2.0))  # the ends of the reduced argument's range
+@example(0.5 * np.log(2.0))
+@example(-5e-324)
+def test_the_kernels_exp_is_within_an_ulp_of_exp(x):
+    from gvsearch.core._numba_kernel import _exp
+
+    exact = np.exp(np.longdouble(x))
+    got = _exp(x)
+    # A bound that fails: one ulp of the result is 2.2e-16 of it at most.
+    assert abs(np.longdouble(got) - exact) <= np.longdouble(np.spacing(float(exact)))

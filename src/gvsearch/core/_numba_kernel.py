@@ -152,6 +152,64 @@ def _pick(typingctx, cond, a, b):
     return a(cond, a, b), codegen
 
 
+@intrinsic
+def _bitcast(typingctx, x):
+    """The bits of a float64 as an int64, or of an int64 as a float64 (no conversion)."""
+    if isinstance(x, types.Float) and x.bitwidth == 64:
+        to: types.Type = types.int64
+    elif isinstance(x, types.Integer) and x.bitwidth == 64:
+        to = types.float64
+    else:
+        return None
+
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], context.get_value_type(to))
+
+    return to(x), codegen
+
+
+_INV_LN2 = 1.4426950408889634
+# ln 2 in two parts (fdlibm's): the first with 21 trailing zero bits, so that n times it
+# is exact for every n here.
+_LN2_HI = 6.93147180369123816490e-01
+_LN2_LO = 1.90821492927058770002e-10
+_TWO52 = 4503599627370496.0
+_C13, _C12, _C11, _C10, _C9, _C8, _C7, _C6, _C5, _C4, _C3, _C2 = (
+    1.0 / math.factorial(k) for k in range(13, 1, -1)
+)
+
+
+@numba.njit(cache=True, inline="always")
+def _exp(x):
+    """``exp(x)`` for ``-708 <= x <= 709`` within about one ulp, in plain arithmetic that
+    vectorizes (``math.exp`` is a scalar call): ``2^n e^r`` with ``n`` the nearest
+    integer to ``x / ln 2`` and the Taylor polynomial of ``e^r`` to degree 13, whose
+    remainder for ``|r| <= ln 2 / 2`` is below 1e-17 relative. For the split factors
+    of the node function only (see _node), where a value is not ranked: both lie in
+    ``[e^-700, 1]`` there, and values are compared to the reference's within rounding.
+
+    ``2^n`` is built from its bits: ``n + 1023 + 2^52`` holds ``n + 1023`` in its low
+    bits, which the shift moves into the exponent field (AVX2 converts no doubles to
+    64-bit integers, so ``int(n)`` would not vectorize).
+    """
+    n = math.floor(x * _INV_LN2 + 0.5)
+    r = (x - n * _LN2_HI) - n * _LN2_LO
+    p = _C13 * r + _C12
+    p = p * r + _C11
+    p = p * r + _C10
+    p = p * r + _C9
+    p = p * r + _C8
+    p = p * r + _C7
+    p = p * r + _C6
+    p = p * r + _C5
+    p = p * r + _C4
+    p = p * r + _C3
+    p = p * r + _C2
+    p = p * r + 1.0
+    p = p * r + 1.0
+    return p * _bitcast(_bitcast((n + 1023.0) + _TWO52) << 52)
+
+
 # Rows ahead that _tile prefetches, and the cells per 64-byte cache line it steps by
 # (8 doubles; the int32 labels at the same stride, so each of their lines twice).
 _AHEAD = 4
@@ -900,6 +958,7 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
     c_eb = np.empty(cap)
     mode = np.empty(n_agents, dtype=np.int64)
     erow = np.empty((n_agents, bz))
+    erow1 = _flat(erow)
     # The block whose tiles erow[j, zt-th tile's cells] was computed for, per agent.
     erow_block = np.empty((n_agents, n_tz), dtype=np.int64)
     # Rows of several candidates are a tile long; rows of one may span the block.
@@ -1017,9 +1076,12 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
                             # tile has the same in-row offsets, and so has every tile of
                             # the block with the same cells along the rows.
                             erow_block[j, zt] = b
-                            for iz in range(z0, z1):
-                                d = az[iz] - pz
-                                erow[j, iz - bz0] = math.exp(-pb[j] * (d * d))
+                            # Unsigned indices into erow's cells, so that it vectorizes.
+                            at = np.uint64(j * bz + z0 - bz0)
+                            for i in range(z1 - z0):
+                                k = np.uint64(i)
+                                d = az[np.uint64(z0) + k] - pz
+                                erow1[at + k] = _exp(-pb[j] * (d * d))
                     if nt == 1 and not check_mask:
                         j = tidx[0]
                         if j == previous and mode[j] == alone_mode:
@@ -1113,9 +1175,8 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
                                 c_agent[used] = j
                                 c_mode[used] = mode[j]
                                 c_base[used] = bs
-                                c_eb[used] = (
-                                    math.exp(pa[j] - pb[j] * bs) if mode[j] == _SPLIT else 0.0
-                                )
+                                # Its exponent: exp is taken below, for all at once.
+                                c_eb[used] = pa[j] - pb[j] * bs if mode[j] == _SPLIT else 0.0
                                 used += 1
                 if need > 0:
                     break
@@ -1132,6 +1193,11 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
             c_eb = np.empty(cap)
             b -= 1
             continue
+        # The split factors of the rows' candidates (1 for other modes, never read), in
+        # one loop that vectorizes.
+        for i in range(used):
+            k = np.uint64(i)
+            c_eb[k] = _exp(c_eb[k])
         # The last argument by keyword: Python passes more than 30 arguments as one
         # tuple, whose references numba counts, and a keyword makes numba's bytecode
         # rewrite turn the call back into a plain one.
