@@ -182,14 +182,14 @@ def _box_candidates():
     # Compiled once: _candidates has no wrapper for Python to call it through.
     import numba
 
-    from gvsearch.core._numba_kernel import _candidates
+    from gvsearch.core._numba_kernel import _FORM, _candidates, _form
 
     @numba.njit
     def candidates(n, box, pos, kind, pa, pb, r2max, log_space, out):
         src = np.arange(n)
-        return _candidates(
-            src, n, box, pos, kind, pa, pb, r2max, log_space, True, out, np.empty(n)
-        )
+        form = np.empty((_FORM, n))
+        _form(src, n, pos, kind, pa, pb, r2max, log_space, form)
+        return _candidates(n, src, form, box, not log_space, True, out, np.empty(n), np.empty(n))
 
     return candidates
 

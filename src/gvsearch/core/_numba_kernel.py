@@ -282,28 +282,52 @@ def _beaten(upper, size):
     return upper < -(_DOMINANCE_MARGIN * size + _DOMINANCE_FLOOR)
 
 
-# Not inlined: it runs once per tile, not per cell, and inlining its two call sites
-# costs a quarter of the first-run compile time for no measurable speed.
-@_inner()
-def _candidates(src, n_src, box, pos, kind, pa, pb, r2max, log_space, narrow, out_idx, ub):
-    """Agents of ``src[:n_src]`` that can win some cell of ``box``.
+# The quantities of each agent that _candidates reads, one row of a form each: its
+# position, its score as a - b r^2 (a = 0, b = 1 for a quadratic sensor), its squared
+# range and whether it scores exp(a - b r^2) instead (a Gaussian sensor in a team that
+# is not ranked in log space).
+_FORM = 7
 
-    ``box`` holds the cell-centre extent (x0, x1, y0, y1, z0, z1). An agent is kept when
-    its node function at the box's nearest point reaches the best value some agent is
-    guaranteed at the box's farthest point. With ``narrow`` (scores of the form ``a - b
-    r^2``: see _sweep) it must also escape dominance: the agent of that best guaranteed
-    value, which reaches the whole box, must not beat it on the whole box by a margin
-    (see _dominated). Returns the count; ``out_idx`` (which must not alias ``src``)
-    receives the survivors in index order. ``ub`` is scratch space for the upper
-    bounds, at least ``n_src`` long.
+
+@_inner()
+def _form(ids, n, pos, kind, pa, pb, r2max, log_space, form):
+    """Write into ``form[:, m]`` the quantities of agent ``ids[m]`` (see _FORM), for
+    ``m < n``: for :func:`_candidates`, whose loops then read contiguous arrays."""
+    for m in range(n):
+        j = ids[m]
+        quadratic = kind[j] == KIND_QUADRATIC
+        form[0, m] = pos[j, 0]
+        form[1, m] = pos[j, 1]
+        form[2, m] = pos[j, 2]
+        form[3, m] = 0.0 if quadratic else pa[j]
+        form[4, m] = 1.0 if quadratic else pb[j]
+        form[5, m] = r2max[j]
+        form[6, m] = 0.0 if quadratic or log_space else 1.0
+
+
+# Not inlined: it runs once per tile, not per cell, and inlining its two call sites
+# costs a quarter of the first-run compile time for no measurable speed. noalias: it
+# writes out_idx, ub and lb only, which no caller passes as ids or form.
+@_inner(pipeline_class=_NoAlias)
+def _candidates(n_src, ids, form, box, linear, narrow, out_idx, ub, lb):
+    """Agents of ``ids[:n_src]`` that can win some cell of ``box``.
+
+    ``form[:, m]`` holds agent ``ids[m]``'s quantities (:func:`_form`), ``box`` the
+    cell-centre extent (x0, x1, y0, y1, z0, z1). An agent is kept when its node function
+    at the box's nearest point reaches the best value some agent is guaranteed at the
+    box's farthest point. With ``narrow`` (scores of the form ``a - b r^2``: see _sweep)
+    it must also escape dominance: the agent of that best guaranteed value, which
+    reaches the whole box, must not beat it on the whole box by a margin (see
+    _dominated). ``linear``: some agents score ``exp(a - b r^2)`` (``form[6]``).
+    Returns the count; ``out_idx`` receives the survivors' ids in index order. ``ub``
+    and ``lb`` are scratch space, at least ``n_src`` long.
+
+    The bounds of all agents come first, in a loop that vectorizes (the blocks' call
+    scans the whole team), then the best guaranteed value and the survivors.
     """
-    best_lb = _NEG_INF
-    ref = -1
     for m in range(n_src):
-        j = src[m]
-        px = pos[j, 0]
-        py = pos[j, 1]
-        pz = pos[j, 2]
+        k = np.uint64(m)  # unsigned: numba's negative-index wraparound does not vectorize
+        px, py, pz = form[0, k], form[1, k], form[2, k]
         # The distance to the box along each axis; max(max(a, 0.0), b), numba's
         # max(a, 0.0, b), with the two-argument max only: each signature of max is
         # one more compilation.
@@ -311,44 +335,47 @@ def _candidates(src, n_src, box, pos, kind, pa, pb, r2max, log_space, narrow, ou
         dy = max(max(box[2] - py, 0.0), py - box[3])
         dz = max(max(box[4] - pz, 0.0), pz - box[5])
         dmin2 = dx * dx + dy * dy + dz * dz
-        if dmin2 > r2max[j]:
-            ub[m] = _NEG_INF
-            continue
-        ub[m] = _score(kind[j], pa[j], pb[j], dmin2, log_space)
         ex = max(abs(px - box[0]), abs(box[1] - px))
         ey = max(abs(py - box[2]), abs(box[3] - py))
         ez = max(abs(pz - box[4]), abs(box[5] - pz))
         dmax2 = ex * ex + ey * ey + ez * ez
-        if dmax2 <= r2max[j]:
-            lb = _score(kind[j], pa[j], pb[j], dmax2, log_space)
-            if lb > best_lb:
-                best_lb = lb
-                ref = j
+        # A quadratic sensor's score -r^2 as 0 - 1 r^2: the same number, up to the sign
+        # of a zero, which no comparison sees.
+        a, b, r2 = form[3, k], form[4, k], form[5, k]
+        ub[k] = a - b * dmin2 if dmin2 <= r2 else _NEG_INF
+        lb[k] = a - b * dmax2 if dmax2 <= r2 else _NEG_INF
+    if linear:
+        for m in range(n_src):
+            if form[6, m] != 0.0:
+                ub[m] = math.exp(ub[m]) if ub[m] != _NEG_INF else _NEG_INF
+                lb[m] = math.exp(lb[m]) if lb[m] != _NEG_INF else _NEG_INF
+    best_lb = _NEG_INF
+    ref = -1
+    for m in range(n_src):
+        if lb[m] > best_lb:
+            best_lb = lb[m]
+            ref = m
     narrow &= ref >= 0
-    # Read unconditionally (a branch here brought back numba's reference counts), agent
-    # 0 where none reaches the whole box: a pass has one agent at least (check_positions).
+    # Read unconditionally (a branch here brought back numba's reference counts), the
+    # first agent where none reaches the whole box: a pass has one agent at least
+    # (check_positions).
     ref = max(ref, 0)
     # The agent with the best guaranteed score, as the dominance tests write scores.
-    qk = kind[ref] == KIND_QUADRATIC
-    ak = 0.0 if qk else pa[ref]
-    bk = 1.0 if qk else pb[ref]
+    ak, bk = form[3, ref], form[4, ref]
     n = 0
     for m in range(n_src):
         u = ub[m]
         if not (u != _NEG_INF and u >= best_lb):
             continue
-        j = src[m]
-        if narrow and j != ref:
+        if narrow and m != ref:
             # Its score's excess over the reference's, axis by axis (_axis_upper).
-            quadratic = kind[j] == KIND_QUADRATIC
-            aj = 0.0 if quadratic else pa[j]
-            bj = 1.0 if quadratic else pb[j]
-            gx, sx = _axis_upper(bj, pos[j, 0], bk, pos[ref, 0], box[0], box[1])
-            gy, sy = _axis_upper(bj, pos[j, 1], bk, pos[ref, 1], box[2], box[3])
-            gz, sz = _axis_upper(bj, pos[j, 2], bk, pos[ref, 2], box[4], box[5])
+            aj, bj = form[3, m], form[4, m]
+            gx, sx = _axis_upper(bj, form[0, m], bk, form[0, ref], box[0], box[1])
+            gy, sy = _axis_upper(bj, form[1, m], bk, form[1, ref], box[2], box[3])
+            gz, sz = _axis_upper(bj, form[2, m], bk, form[2, ref], box[4], box[5])
             if _beaten((aj - ak) + (gx + gy + gz), abs(aj) + abs(ak) + (sx + sy + sz)):
                 continue
-        out_idx[n] = j
+        out_idx[n] = ids[m]
         n += 1
     return n
 
@@ -917,6 +944,10 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
     tidx = np.empty(n_agents, dtype=np.int64)
     ridx = np.empty(n_agents, dtype=np.int64)
     ub = np.empty(n_agents)
+    lb = np.empty(n_agents)
+    # The team's and a block's candidates as _candidates reads them.
+    team_form = np.empty((_FORM, n_agents))
+    block_form = np.empty((_FORM, n_agents))
     zn2 = np.empty(n_agents)
     zf2 = np.empty(n_agents)
     scores = np.empty((n_agents, 5))
@@ -978,6 +1009,7 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
         w[z] = 0.0
     for z in range(bz):
         fe[z] = 0.0
+    _form(everyone, n_agents, pos, kind, pa, pb, r2max, log_space, team_form)
     # The row loops read phi and the mask and write phi_out unconditionally: without
     # them they use the adapter's stand-ins and a sink of their own, each at least as
     # long as a block along the rows (the longest segment of a row).
@@ -1017,9 +1049,10 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
         box[2], box[3] = ay[by0], ay[by1 - 1]
         box[4], box[5] = az[bz0], az[bz1 - 1]
         nb = _call_candidates(
-            cands_at, everyone, n_agents, box, pos, kind, pa, pb, r2max, log_space, narrowable,
-            bidx, ub,
+            cands_at, n_agents, everyone, team_form, box, not log_space, narrowable, bidx,
+            ub, lb,
         )  # fmt: skip
+        _form(bidx, nb, pos, kind, pa, pb, r2max, log_space, block_form)
         tz = dense_row if nb > dense[1] else n_row
         # Typed int64 from the start: a literal 0 reaching _tile while numba infers
         # the loop's types compiles a specialization of it for the literal, seconds
@@ -1053,8 +1086,8 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
                     box[2], box[3] = ay[y0], ay[y1 - 1]
                     box[4], box[5] = az[z0], az[z1 - 1]
                     nt = _call_candidates(
-                        cands_at, bidx, nb, box, pos, kind, pa, pb, r2max, log_space,
-                        narrowable, tidx, ub,
+                        cands_at, nb, bidx, block_form, box, not log_space, narrowable,
+                        tidx, ub, lb,
                     )  # fmt: skip
                     if nt == 0 and not check_mask:
                         _call_fill(fill_at, fields, do_search, unreached, x0, x1, y0, y1, z0, z1)
@@ -1457,7 +1490,7 @@ def _leaf_types() -> list[tuple[Any, tuple[types.Type, ...], types.Type]]:
     return [
         (_tile_twice, tile, f8),
         (_references, (af2, i8, f8, f8), types.UniTuple(i8, 3)),
-        (_candidates, (ai, i8, af, af2, ai, af, af, af, b1, b1, ai, af), i8),
+        (_candidates, (i8, ai, af2, af, b1, b1, ai, af, af), i8),
         (_count_inside, (mask, *box), i8),
         (_fill, (fields, b1, i8, *box), types.none),
     ]
