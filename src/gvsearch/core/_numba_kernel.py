@@ -189,10 +189,11 @@ def _exp(x):
     ``[e^-700, 1]`` there, and values are compared to the reference's within rounding.
 
     ``2^n`` is built from its bits: ``n + 1023 + 2^52`` holds ``n + 1023`` in its low
-    bits, which the shift moves into the exponent field (AVX2 converts no doubles to
-    64-bit integers, so ``int(n)`` would not vectorize).
+    bits, which the shift moves into the exponent field: AVX2 converts no doubles to
+    64-bit integers, so ``int(n)`` would not vectorize, nor would ``math.floor``, which
+    returns one (``np.floor`` keeps a double: 2.1 against 3.8 ns an exp).
     """
-    n = math.floor(x * _INV_LN2 + 0.5)
+    n = np.floor(x * _INV_LN2 + 0.5)
     r = (x - n * _LN2_HI) - n * _LN2_LO
     p = _C13 * r + _C12
     p = p * r + _C11
