@@ -382,41 +382,44 @@ def _candidates(n_src, ids, form, box, linear, narrow, out_idx, ub, lb):
 
 
 @_inner()
-def _row_candidates(
-    src, n_src, qx, qy, zn2, zf2, pos, kind, pa, pb, r2max, log_space, out_idx, ub
-):
-    """:func:`_candidates` for one row of a tile: the row's fixed coordinates ``qx, qy``,
-    and each candidate's squared distances along the row to its nearest and farthest
-    cell, ``zn2[m]`` and ``zf2[m]``, which every row of the tile shares.
+def _row_bounds(ids, n, n_rows, qx, qy, zn2, zf2, form, linear, upper, lower, best):
+    """:func:`_candidates`' bounds for each row of a tile, all rows at once: row ``t``
+    has the fixed coordinates ``qx[t], qy[t]``; candidate ``m`` (agent ``ids[m]``, its
+    quantities in ``form[:, ids[m]]``) is ``zn2[m]`` and ``zf2[m]`` away from the rows'
+    nearest and farthest cell along them, the same for every row.
 
-    The same bounds from the same floating-point expressions as :func:`_candidates`
-    with a box of one row (``dx * dx + dy * dy + dz * dz``, the fixed axes first), for
-    less work per row; ``out_idx`` receives the survivors, ``ub`` is scratch space.
+    Writes candidate m's score at row t's nearest cell into ``upper[m, t]`` (``-inf``
+    out of range) and the best score guaranteed on row t into ``best[t]``; a candidate
+    can win a cell of row t only where ``upper[m, t] >= best[t]``. ``lower`` is scratch
+    space. The same bounds from the same floating-point expressions as
+    :func:`_candidates` with a box of one row (``dx * dx + dy * dy + dz * dz``, the
+    fixed axes first), in loops over the rows that vectorize, where one row at a time
+    took a loop over a few candidates per row (a tenth of a pass of 1000 agents).
     """
-    best_lb = _NEG_INF
-    for m in range(n_src):
-        j = src[m]
-        ex = qx - pos[j, 0]
-        ey = qy - pos[j, 1]
-        fixed = ex * ex + ey * ey
-        dmin2 = fixed + zn2[m]
-        if dmin2 > r2max[j]:
-            ub[m] = _NEG_INF
-            continue
-        ub[m] = _score(kind[j], pa[j], pb[j], dmin2, log_space)
-        dmax2 = fixed + zf2[m]
-        if dmax2 <= r2max[j]:
-            best_lb = max(best_lb, _score(kind[j], pa[j], pb[j], dmax2, log_space))
-    # _candidates' survivor loop, without its dominance test (the rows have their own,
-    # in _sweep), written out on purpose: moved into a shared helper it made numba
-    # count references to each array argument here, atomically, every row.
-    n = 0
-    for m in range(n_src):
-        u = ub[m]
-        if u != _NEG_INF and u >= best_lb:
-            out_idx[n] = src[m]
-            n += 1
-    return n
+    for t in range(n_rows):
+        best[t] = _NEG_INF
+    for m in range(n):
+        j = ids[m]
+        px, py, a, b, r2 = form[0, j], form[1, j], form[3, j], form[4, j], form[5, j]
+        zn, zf = zn2[m], zf2[m]
+        um = upper[m]
+        for t in range(n_rows):
+            k = np.uint64(t)  # unsigned: numba's negative-index wraparound does not vectorize
+            ex = qx[k] - px
+            ey = qy[k] - py
+            fixed = ex * ex + ey * ey
+            dmin2 = fixed + zn
+            dmax2 = fixed + zf
+            # A quadratic sensor's score -r^2 as 0 - 1 r^2 (see _candidates).
+            um[k] = a - b * dmin2 if dmin2 <= r2 else _NEG_INF
+            lower[k] = a - b * dmax2 if dmax2 <= r2 else _NEG_INF
+        if linear and form[6, j] != 0.0:
+            for t in range(n_rows):
+                um[t] = math.exp(um[t]) if um[t] != _NEG_INF else _NEG_INF
+                lower[t] = math.exp(lower[t]) if lower[t] != _NEG_INF else _NEG_INF
+        for t in range(n_rows):
+            k = np.uint64(t)
+            best[k] = max(best[k], lower[k])
 
 
 @numba.njit(cache=True, inline="always")
@@ -856,8 +859,9 @@ def _through(leaf: Any) -> Any:
     the sweep (:func:`_link`; the demo's cold run 9.5 -> 7.6 s). A call with other types
     than the declared ones would be undefined behaviour: it is a typing error.
 
-    :func:`_row_candidates` stays a plain call: LLVM inlines it into the sweep, and
-    through an address its rows cost more (the 3-D pass 10 % slower on one thread).
+    :func:`_form` and :func:`_row_bounds` stay plain calls, which LLVM inlines into
+    the sweep: the per-row function that _row_bounds replaced was slower through an
+    address (the 3-D pass 10 % on one thread).
     """
     P = inspect.Parameter
     ctx = [P("typingctx", P.POSITIONAL_OR_KEYWORD), P("address", P.POSITIONAL_OR_KEYWORD)]
@@ -951,6 +955,14 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
     block_form = np.empty((_FORM, n_agents))
     zn2 = np.empty(n_agents)
     zf2 = np.empty(n_agents)
+    # The rows of a tile: their fixed coordinates, each candidate's bound on each
+    # (_row_bounds) and the best score guaranteed on each.
+    tile_rows = tile[0] * tile[1]
+    row_qx = np.empty(tile_rows)
+    row_qy = np.empty(tile_rows)
+    row_upper = np.empty((n_agents, tile_rows))
+    row_lower = np.empty(tile_rows)
+    row_best = np.empty(tile_rows)
     scores = np.empty((n_agents, 5))
     # Blocks, tiles and rows are narrowed by dominance (_candidates, _dominated)
     # where the ranking compares log f or -r^2, not where it compares f itself: exp
@@ -961,6 +973,7 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
         narrowable = True
         for j in range(n_agents):
             narrowable &= kind[j] == KIND_QUADRATIC
+    linear = not log_space  # Gaussian sensors score exp(a - b r^2): see _form
     box = np.empty(6)
     n_row = tile[2]
     # A block with more than dense[1] candidates has tiles of dense[0] cells along the
@@ -1050,7 +1063,7 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
         box[2], box[3] = ay[by0], ay[by1 - 1]
         box[4], box[5] = az[bz0], az[bz1 - 1]
         nb = _call_candidates(
-            cands_at, n_agents, everyone, team_form, box, not log_space, narrowable, bidx,
+            cands_at, n_agents, everyone, team_form, box, linear, narrowable, bidx,
             ub, lb,
         )  # fmt: skip
         _form(bidx, nb, pos, kind, pa, pb, r2max, log_space, block_form)
@@ -1087,7 +1100,7 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
                     box[2], box[3] = ay[y0], ay[y1 - 1]
                     box[4], box[5] = az[z0], az[z1 - 1]
                     nt = _call_candidates(
-                        cands_at, nb, bidx, block_form, box, not log_space, narrowable,
+                        cands_at, nb, bidx, block_form, box, linear, narrowable,
                         tidx, ub, lb,
                     )  # fmt: skip
                     if nt == 0 and not check_mask:
@@ -1129,13 +1142,28 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
                     if used + n_rows * max(nt, 1) > cap:
                         need = used + n_rows * max(nt, 1)
                         break
+                    if nt > 1:
+                        for ix in range(x0, x1):
+                            for iy in range(y0, y1):
+                                rt = (ix - x0) * (y1 - y0) + iy - y0
+                                row_qx[rt] = ax[ix]
+                                row_qy[rt] = ay[iy]
+                        _row_bounds(
+                            tidx, nt, n_rows, row_qx, row_qy, zn2, zf2, team_form, linear,
+                            row_upper, row_lower, row_best,
+                        )  # fmt: skip
                     for ix in range(x0, x1):
                         for iy in range(y0, y1):
+                            rt = (ix - x0) * (y1 - y0) + iy - y0  # the row in its column
                             if nt > 1:
-                                nr = _row_candidates(
-                                    tidx, nt, ax[ix], ay[iy], zn2, zf2, pos, kind, pa, pb,
-                                    r2max, log_space, ridx, ub,
-                                )  # fmt: skip
+                                # The candidates that can win a cell of the row.
+                                nr = 0
+                                best_lb = row_best[rt]
+                                for m in range(nt):
+                                    u = row_upper[m, rt]
+                                    if u != _NEG_INF and u >= best_lb:
+                                        ridx[nr] = tidx[m]
+                                        nr += 1
                                 if nr > 1 and narrow_rows:
                                     # The bounds above compare one agent's value at the
                                     # row's nearest point with another's at its farthest,
@@ -1175,7 +1203,6 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
                             if nr == 0:
                                 ridx[0] = 0  # the entry of a row without candidates
                             start = (ix * ny + iy) * nz + z0
-                            rt = (ix - x0) * (y1 - y0) + iy - y0  # the row in its column
                             s = row_seg[rt]
                             if (
                                 nr == 1
