@@ -179,7 +179,8 @@ _C13, _C12, _C11, _C10, _C9, _C8, _C7, _C6, _C5, _C4, _C3, _C2 = (
 )
 
 
-@numba.njit(cache=True, inline="always")
+# With a wrapper, for the tests to call it from Python.
+@numba.njit(cache=True, error_model="numpy")  # type: ignore[call-overload]
 def _exp(x):
     """``exp(x)`` for ``-708 <= x <= 709`` within about one ulp, in plain arithmetic that
     vectorizes (``math.exp`` is a scalar call): ``2^n e^r`` with ``n`` the nearest
@@ -211,20 +212,29 @@ def _exp(x):
     return p * _bitcast(_bitcast((n + 1023.0) + _TWO52) << 52)
 
 
+@_inner()
+def _in_row(out, at, az, z0, n, pz, b):
+    """A Gaussian agent's in-row split factors (see _node) for ``n`` cells from ``z0``
+    along the rows: ``out[at + i] = exp(-b d^2)``, ``d`` the cell's offset from the
+    agent's ``pz``. A leaf, so that its loop compiles in the second process (_link)."""
+    for i in range(n):
+        k = np.uint64(i)  # unsigned, so that it vectorizes
+        d = az[np.uint64(z0) + k] - pz
+        out[np.uint64(at) + k] = _exp(-b * (d * d))
+
+
+@_inner()
+def _exps(values, n):
+    """``values[:n] = exp(values[:n])`` in a loop that vectorizes (a leaf: see _in_row)."""
+    for i in range(n):
+        k = np.uint64(i)
+        values[k] = _exp(values[k])
+
+
 # Rows ahead that _tile prefetches, and the cells per 64-byte cache line it steps by
 # (8 doubles; the int32 labels at the same stride, so each of their lines twice).
 _AHEAD = 4
 _LINE = 8
-
-
-@numba.njit(cache=True, inline="always")
-def _score(kind, a, b, r2, log_space):
-    # log f for Gaussian sensors in log space (exact where f underflows), f otherwise.
-    if kind == KIND_QUADRATIC:
-        return -r2
-    if log_space:
-        return a - b * r2
-    return math.exp(a - b * r2)
 
 
 # Rows shorter than this keep their candidates without the dominance tests: on 3-D's
@@ -275,7 +285,7 @@ def _axis_upper(bj, cj, bk, ck, lo, hi):
     return g_m + max(slope * (lo - m), slope * (hi - m)), size + abs(slope) * (hi - lo)
 
 
-@numba.njit(cache=True, inline="always")
+@_inner()
 def _beaten(upper, size):
     # The margin is relative to the magnitude of every term involved, so that the
     # rounding of these expressions and of the kernel's own scores cannot turn the
@@ -422,7 +432,8 @@ def _row_bounds(ids, n, n_rows, qx, qy, zn2, zf2, form, linear, upper, lower, be
             best[k] = max(best[k], lower[k])
 
 
-@numba.njit(cache=True, inline="always")
+# With a wrapper, for the tests to call it from Python.
+@numba.njit(cache=True, error_model="numpy")  # type: ignore[call-overload]
 def _dominated(aj, bj, rj, cj, ak, bk, rk, ck, lo, hi):
     """Whether score ``s_j(z) = aj - bj (rj + (z - cj)^2)`` stays below ``s_k`` by a
     margin for every ``z`` in ``[lo, hi]``, so that agent j can win no cell of the row.
@@ -507,7 +518,7 @@ def _tile_mode(kind, log_space, a, b, px, py, pz, box):
     return _SPLIT if a - b * (ex * ex + ey * ey + ez * ez) >= _SPLIT_MIN else _LOG
 
 
-@numba.njit(cache=True, inline="always")
+@_inner()
 def _node(mode, a, b, r2, eb, er, fe):
     """(score, f) of one candidate at one cell.
 
@@ -526,7 +537,11 @@ def _node(mode, a, b, r2, eb, er, fe):
     return sc, f
 
 
-@numba.njit(cache=True, inline="always")
+# The scalar helpers of the row loops (_node, _cell, _searched, _ranked, _label) and of
+# the bounds (_exp, _beaten, _dominated) are plain calls, which LLVM inlines: inlined by
+# numba (inline="always"), each call site was typed and lowered anew, which made _tile's
+# compilation 4.4 s instead of 3.5 s of a machine's first run, for the same code.
+@_inner()
 def _cell(z, cz, base, r2max):
     """A cell of a row at ``z``: its offset from the agent along the row, its squared
     distance (``base``, the row's along the fixed axes, first: see _tile) and whether
@@ -536,7 +551,7 @@ def _cell(z, cz, base, r2max):
     return d, r2, r2 <= r2max
 
 
-@numba.njit(cache=True, inline="always")
+@_inner()
 def _searched(rho, f, do_search):
     """The search update of one cell (eq. ``phiupdate_het``): what the search removes,
     ``rho f``, the density after it, and the density the centroid sums weigh (the new
@@ -546,7 +561,7 @@ def _searched(rho, f, do_search):
     return removed, after, after if do_search else rho
 
 
-@numba.njit(cache=True, inline="always")
+@_inner()
 def _ranked(m, sc, f, b0, s_prev, f_prev):
     """One cell's ranking after candidate ``m`` (score ``sc``, value ``f``): the better of
     it and the ranking so far (``b0, s_prev, f_prev``; nothing for m = 0). Only a
@@ -558,7 +573,7 @@ def _ranked(m, sc, f, b0, s_prev, f_prev):
     return (sc if better else b0), (m if better else s_prev), (f if better else f_prev)
 
 
-@numba.njit(cache=True, inline="always")
+@_inner()
 def _label(agent, own, inside):
     # agent if own, else UNREACHED inside the mask and OUTSIDE outside it: selections of
     # int32, the labels' own width (64-bit arithmetic narrowed to 32 bits took twice the
@@ -897,6 +912,10 @@ _call_references = _through(_references)
 _call_candidates = _through(_candidates)
 _call_count_inside = _through(_count_inside)
 _call_fill = _through(_fill)
+_call_form = _through(_form)
+_call_row_bounds = _through(_row_bounds)
+_call_in_row = _through(_in_row)
+_call_exps = _through(_exps)
 
 
 # No C wrapper (no_cfunc_wrapper): only Python calls it.
@@ -937,7 +956,7 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
     phi_out = fields[3]
     mask = fields[4]
     log_space, want_moments, do_search, has_mask = flags
-    tile_at, refs_at, cands_at, inside_at, fill_at = leaves
+    tile_at, refs_at, cands_at, inside_at, fill_at, form_at, bounds_at, row_at, exps_at = leaves
     n_agents = pos.shape[0]
     nx, ny, nz = ax.size, ay.size, az.size
     bx, by, bz = tile[0] * block[0], tile[1] * block[1], tile[2] * block[2]
@@ -1023,7 +1042,7 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
         w[z] = 0.0
     for z in range(bz):
         fe[z] = 0.0
-    _form(everyone, n_agents, pos, kind, pa, pb, r2max, log_space, team_form)
+    _call_form(form_at, everyone, n_agents, pos, kind, pa, pb, r2max, log_space, team_form)
     # The row loops read phi and the mask and write phi_out unconditionally: without
     # them they use the adapter's stand-ins and a sink of their own, each at least as
     # long as a block along the rows (the longest segment of a row).
@@ -1066,7 +1085,7 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
             cands_at, n_agents, everyone, team_form, box, linear, narrowable, bidx,
             ub, lb,
         )  # fmt: skip
-        _form(bidx, nb, pos, kind, pa, pb, r2max, log_space, block_form)
+        _call_form(form_at, bidx, nb, pos, kind, pa, pb, r2max, log_space, block_form)
         tz = dense_row if nb > dense[1] else n_row
         # Typed int64 from the start: a literal 0 reaching _tile while numba infers
         # the loop's types compiles a specialization of it for the literal, seconds
@@ -1123,12 +1142,8 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
                             # tile has the same in-row offsets, and so has every tile of
                             # the block with the same cells along the rows.
                             erow_block[j, zt] = b
-                            # Unsigned indices into erow's cells, so that it vectorizes.
-                            at = np.uint64(j * bz + z0 - bz0)
-                            for i in range(z1 - z0):
-                                k = np.uint64(i)
-                                d = az[np.uint64(z0) + k] - pz
-                                erow1[at + k] = _exp(-pb[j] * (d * d))
+                            at = j * bz + z0 - bz0
+                            _call_in_row(row_at, erow1, at, az, z0, z1 - z0, pz, pb[j])
                     if nt == 1 and not check_mask:
                         j = tidx[0]
                         if j == previous and mode[j] == alone_mode:
@@ -1148,9 +1163,9 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
                                 rt = (ix - x0) * (y1 - y0) + iy - y0
                                 row_qx[rt] = ax[ix]
                                 row_qy[rt] = ay[iy]
-                        _row_bounds(
-                            tidx, nt, n_rows, row_qx, row_qy, zn2, zf2, team_form, linear,
-                            row_upper, row_lower, row_best,
+                        _call_row_bounds(
+                            bounds_at, tidx, nt, n_rows, row_qx, row_qy, zn2, zf2, team_form,
+                            linear, row_upper, row_lower, row_best,
                         )  # fmt: skip
                     for ix in range(x0, x1):
                         for iy in range(y0, y1):
@@ -1256,9 +1271,7 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
             continue
         # The split factors of the rows' candidates (1 for other modes, never read), in
         # one loop that vectorizes.
-        for i in range(used):
-            k = np.uint64(i)
-            c_eb[k] = _exp(c_eb[k])
+        _call_exps(exps_at, c_eb, used)
         # The last argument by keyword: Python passes more than 30 arguments as one
         # tuple, whose references numba counts, and a keyword makes numba's bytecode
         # rewrite turn the call back into a plain one.
@@ -1521,6 +1534,10 @@ def _leaf_types() -> list[tuple[Any, tuple[types.Type, ...], types.Type]]:
         (_candidates, (i8, ai, af2, af, b1, b1, ai, af, af), i8),
         (_count_inside, (mask, *box), i8),
         (_fill, (fields, b1, i8, *box), types.none),
+        (_form, (ai, i8, af2, ai, af, af, af, b1, af2), types.none),
+        (_row_bounds, (ai, i8, i8, af, af, af, af, af2, b1, af2, af, af), types.none),
+        (_in_row, (af, i8, read, i8, i8, f8, f8), types.none),
+        (_exps, (af, i8), types.none),
     ]
 
 
