@@ -180,7 +180,7 @@ _C13, _C12, _C11, _C10, _C9, _C8, _C7, _C6, _C5, _C4, _C3, _C2 = (
 
 
 # With a wrapper, for the tests to call it from Python.
-@numba.njit(cache=True, error_model="numpy")  # type: ignore[call-overload]
+@numba.njit(cache=True, error_model="numpy")
 def _exp(x):
     """``exp(x)`` for ``-708 <= x <= 709`` within about one ulp, in plain arithmetic that
     vectorizes (``math.exp`` is a scalar call): ``2^n e^r`` with ``n`` the nearest
@@ -433,7 +433,7 @@ def _row_bounds(ids, n, n_rows, qx, qy, zn2, zf2, form, linear, upper, lower, be
 
 
 # With a wrapper, for the tests to call it from Python.
-@numba.njit(cache=True, error_model="numpy")  # type: ignore[call-overload]
+@numba.njit(cache=True, error_model="numpy")
 def _dominated(aj, bj, rj, cj, ak, bk, rk, ck, lo, hi):
     """Whether score ``s_j(z) = aj - bj (rj + (z - cj)^2)`` stays below ``s_k`` by a
     margin for every ``z`` in ``[lo, hi]``, so that agent j can win no cell of the row.
