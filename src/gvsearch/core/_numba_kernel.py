@@ -316,6 +316,13 @@ def _form(ids, n, pos, kind, pa, pb, r2max, log_space, form):
         form[6, m] = 0.0 if quadratic or log_space else 1.0
 
 
+@_inner()
+def _linear(score):
+    # A bound of a score a - b r^2 as f = exp(a - b r^2), for a team ranked by f itself;
+    # -inf (out of range) stays -inf.
+    return math.exp(score) if score != _NEG_INF else _NEG_INF
+
+
 # Not inlined: it runs once per tile, not per cell, and inlining its two call sites
 # costs a quarter of the first-run compile time for no measurable speed. noalias: it
 # writes out_idx, ub and lb only, which no caller passes as ids or form.
@@ -358,8 +365,8 @@ def _candidates(n_src, ids, form, box, linear, narrow, out_idx, ub, lb):
     if linear:
         for m in range(n_src):
             if form[6, m] != 0.0:
-                ub[m] = math.exp(ub[m]) if ub[m] != _NEG_INF else _NEG_INF
-                lb[m] = math.exp(lb[m]) if lb[m] != _NEG_INF else _NEG_INF
+                ub[m] = _linear(ub[m])
+                lb[m] = _linear(lb[m])
     best_lb = _NEG_INF
     ref = -1
     for m in range(n_src):
@@ -425,8 +432,8 @@ def _row_bounds(ids, n, n_rows, qx, qy, zn2, zf2, form, linear, upper, lower, be
             lower[k] = a - b * dmax2 if dmax2 <= r2 else _NEG_INF
         if linear and form[6, j] != 0.0:
             for t in range(n_rows):
-                um[t] = math.exp(um[t]) if um[t] != _NEG_INF else _NEG_INF
-                lower[t] = math.exp(lower[t]) if lower[t] != _NEG_INF else _NEG_INF
+                um[t] = _linear(um[t])
+                lower[t] = _linear(lower[t])
         for t in range(n_rows):
             k = np.uint64(t)
             best[k] = max(best[k], lower[k])
@@ -874,9 +881,8 @@ def _through(leaf: Any) -> Any:
     the sweep (:func:`_link`; the demo's cold run 9.5 -> 7.6 s). A call with other types
     than the declared ones would be undefined behaviour: it is a typing error.
 
-    :func:`_form` and :func:`_row_bounds` stay plain calls, which LLVM inlines into
-    the sweep: the per-row function that _row_bounds replaced was slower through an
-    address (the 3-D pass 10 % on one thread).
+    The tiles' rows are bounded once per tile (:func:`_row_bounds`), not once per row:
+    a per-row function through an address made the 3-D pass 10 % slower on one thread.
     """
     P = inspect.Parameter
     ctx = [P("typingctx", P.POSITIONAL_OR_KEYWORD), P("address", P.POSITIONAL_OR_KEYWORD)]
@@ -1187,15 +1193,14 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
                                     # here, not in a helper that takes arrays: see _tile.
                                     for m in range(nr):
                                         j = ridx[m]
-                                        quadratic = kind[j] == KIND_QUADRATIC
-                                        ex = ax[ix] - pos[j, 0]
-                                        ey = ay[iy] - pos[j, 1]
-                                        # A quadratic sensor's score -r^2: a = 0, b = 1.
-                                        scores[m, 0] = 0.0 if quadratic else pa[j]
-                                        scores[m, 1] = 1.0 if quadratic else pb[j]
+                                        ex = ax[ix] - team_form[0, j]
+                                        ey = ay[iy] - team_form[1, j]
+                                        # The score's a and b as the team's form has them.
+                                        scores[m, 0] = team_form[3, j]
+                                        scores[m, 1] = team_form[4, j]
                                         scores[m, 2] = ex * ex + ey * ey
-                                        scores[m, 3] = pos[j, 2]
-                                        scores[m, 4] = r2max[j]
+                                        scores[m, 3] = team_form[2, j]
+                                        scores[m, 4] = team_form[5, j]
                                     lo, hi = az[z0], az[z1 - 1]
                                     r0, r1, r2 = _call_references(refs_at, scores, nr, lo, hi)
                                     keep = 0
