@@ -185,9 +185,10 @@ def _exp(x):
     """``exp(x)`` for ``-708 <= x <= 709`` within about one ulp, in plain arithmetic that
     vectorizes (``math.exp`` is a scalar call): ``2^n e^r`` with ``n`` the nearest
     integer to ``x / ln 2`` and the Taylor polynomial of ``e^r`` to degree 13, whose
-    remainder for ``|r| <= ln 2 / 2`` is below 1e-17 relative. For the split factors
-    of the node function only (see _node), where a value is not ranked: both lie in
-    ``[e^-700, 1]`` there, and values are compared to the reference's within rounding.
+    remainder for ``|r| <= ln 2 / 2`` is below 1e-17 relative, as ``1 + (r + r^2
+    q(r))``. For the split factors of the node function only (see _node), where a value
+    is not ranked: both lie in ``[e^-700, 1]`` there, and values are compared to the
+    reference's within rounding.
 
     ``2^n`` is built from its bits: ``n + 1023 + 2^52`` holds ``n + 1023`` in its low
     bits, which the shift moves into the exponent field: AVX2 converts no doubles to
@@ -196,19 +197,20 @@ def _exp(x):
     """
     n = np.floor(x * _INV_LN2 + 0.5)
     r = (x - n * _LN2_HI) - n * _LN2_LO
-    p = _C13 * r + _C12
-    p = p * r + _C11
-    p = p * r + _C10
-    p = p * r + _C9
-    p = p * r + _C8
-    p = p * r + _C7
-    p = p * r + _C6
-    p = p * r + _C5
-    p = p * r + _C4
-    p = p * r + _C3
-    p = p * r + _C2
-    p = p * r + 1.0
-    p = p * r + 1.0
+    q = _C13 * r + _C12
+    q = q * r + _C11
+    q = q * r + _C10
+    q = q * r + _C9
+    q = q * r + _C8
+    q = q * r + _C7
+    q = q * r + _C6
+    q = q * r + _C5
+    q = q * r + _C4
+    q = q * r + _C3
+    q = q * r + _C2
+    # 1 + (r + r^2 q), not Horner's last two steps, which round in ulps of 1 where e^r is
+    # below 1 (up to 1.16 ulp then; this way 0.975 at most in 8 million points).
+    p = 1.0 + (r + (r * r) * q)
     return p * _bitcast(_bitcast((n + 1023.0) + _TWO52) << 52)
 
 
