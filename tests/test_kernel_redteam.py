@@ -174,9 +174,9 @@ def _overlaps_seen(monkeypatch):
             check(fields, flags)
             return kernel.fused_pass(geom, team, fields, flags, *rest)
 
-        def fused_pass_serial(self, geom, team, fields, flags, dv, out):
+        def fused_pass_serial(self, geom, team, fields, flags, *rest):
             check(fields, flags)
-            return kernel.fused_pass_serial(geom, team, fields, flags, dv, out)
+            return kernel.fused_pass_serial(geom, team, fields, flags, *rest)
 
     monkeypatch.setattr(_numba_backend, "_kernel", lambda: Proxy())
     return seen

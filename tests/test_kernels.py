@@ -554,6 +554,67 @@ def _parallel_setup(monkeypatch):
     return grid, pos, team, rng.random(grid.shape)
 
 
+@pytest.mark.parametrize("threads", [1, 3])
+def test_a_pass_zeroes_the_partial_sums_its_workspace_keeps(monkeypatch, threads):
+    """A workspace keeps the chunks' partial sums from pass to pass, and each sweep
+    zeroes a chunk's as it takes it: sums left holding anything (NaN here, as a pass
+    interrupted midway could leave them) change no bit of the next pass."""
+    import numba
+
+    from gvsearch.core import config
+    from gvsearch.core._partition import evaluate
+    from gvsearch.core._team import Team, Workspace
+
+    grid, pos, team, phi = _parallel_setup(monkeypatch)
+    monkeypatch.setattr(config, "PARALLEL_MIN_CELLS", 1 if threads > 1 else 1 << 40)
+    monkeypatch.setattr(numba, "get_num_threads", lambda: threads)
+    team, ws = Team(team), Workspace(grid)
+    domain = gv.Box(grid)
+
+    def run():
+        r = evaluate(domain, pos, team, phi, search=True, backend="numba", workspace=ws)
+        return [np.copy(a) for a in (r.partition.labels, r.mass, r.centroids, r.phi)] + [
+            r.objective
+        ]
+
+    first = run()
+    sums = ws.prepared["numba"][2].sums
+    assert [a.shape[0] for a in next(iter(sums.values()))] == [
+        4 * threads if threads > 1 else 1
+    ] * 4
+    for a in next(iter(sums.values())):
+        a.fill(np.nan)
+    again = run()
+    for x, y in zip(first, again):
+        assert np.array_equal(x, y)
+
+
+def test_a_sweep_takes_the_chunks_no_other_took(monkeypatch):
+    """Sweeps sharing a counter take chunks from it: a sweep that finds the first k
+    taken (by other threads) labels exactly the blocks of chunks k and after, runs of
+    consecutive blocks in C order, and leaves the counter past the last chunk."""
+    from gvsearch.core import _numba_kernel as kernel
+
+    grid, pos, team, phi = _parallel_setup(monkeypatch)  # 7 x 7 blocks of 32² cells
+    _threaded_pass(monkeypatch, 2, grid, pos, team, phi)  # compiled and linked first
+    seen = []
+    compiled = kernel._sweep
+    monkeypatch.setattr(kernel, "_sweep", lambda *a: seen.append(a) or compiled(*a))
+    _threaded_pass(monkeypatch, 2, grid, pos, team, phi)
+    _, n_chunks, geom, team3, fields, flags, *sums, leaves = seen[0]
+    assert n_chunks == 8
+    labels = fields[1]
+    for k in (0, 3, 7):
+        labels.fill(99)
+        counter = np.array([k])
+        compiled(counter, n_chunks, geom, team3, fields, flags, *sums, leaves)
+        assert counter[0] == n_chunks + 1
+        first = k * 49 // n_chunks  # the first block of chunk k
+        for b in range(49):
+            block = labels[0, 32 * (b // 7) : 32 * (b // 7 + 1), 32 * (b % 7) : 32 * (b % 7 + 1)]
+            assert np.all(block == 99) == (b < first), (k, b)
+
+
 def test_threads_with_their_own_thread_counts_pass_at_once(monkeypatch):
     """numba's thread count is per thread: two callers at once, each with its own, share
     the pass threads (a pool replaced for the other's size refused their work)."""
@@ -597,10 +658,10 @@ def test_ctrl_c_leaves_no_pass_thread_writing(monkeypatch):
     grid, pos, team, phi = _parallel_setup(monkeypatch)
     finished = []
 
-    def sweep(c0, *args):
-        if c0 > 0:  # another thread's chunks: slow
+    def sweep(*args):
+        if threading.current_thread() is not threading.main_thread():  # another's: slow
             time.sleep(0.6)
-            finished.append(c0)
+            finished.append(threading.current_thread().name)
 
     def interrupt(signum, frame):
         raise KeyboardInterrupt
@@ -620,16 +681,18 @@ def test_ctrl_c_leaves_no_pass_thread_writing(monkeypatch):
 
 
 def test_an_error_in_a_pass_thread_reaches_the_caller(monkeypatch):
+    import threading
+
     from gvsearch.core import _numba_kernel as kernel
 
     grid, pos, team, phi = _parallel_setup(monkeypatch)
 
-    def sweep(c0, *args):
-        if c0 > 0:
-            raise MemoryError(f"chunk {c0}")
+    def sweep(*args):
+        if threading.current_thread() is not threading.main_thread():
+            raise MemoryError(f"in {threading.current_thread().name}")
 
     monkeypatch.setattr(kernel, "_sweep", sweep)
-    with pytest.raises(MemoryError, match="chunk"):
+    with pytest.raises(MemoryError, match="in gvsearch-pass-"):
         _threaded_pass(monkeypatch, 3, grid, pos, team, phi)
 
 

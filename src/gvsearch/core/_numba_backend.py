@@ -79,6 +79,11 @@ class _Geometry(NamedTuple):
     kept: dict[tuple[str, int], tuple[NDArray, NDArray]]
     #: The agents' positions padded to 3-D, by their number (_padded_into).
     pos3: dict[int, NDArray[np.float64]]
+    #: Blocks of the grid: the most chunks of partial sums a pass can have.
+    n_blocks: int
+    #: The chunks' partial sums of the last pass, by their number and the agents'
+    #: (_sums_for).
+    sums: dict[tuple[int, int], tuple[NDArray[np.float64], ...]]
 
 
 def _geometry(grid: Grid, ws: Workspace) -> _Geometry:
@@ -106,6 +111,9 @@ def _geometry(grid: Grid, ws: Workspace) -> _Geometry:
         serial=grid.n_cells < config.PARALLEL_MIN_CELLS,
         kept={},
         pos3={},
+        # Blocks along each axis, the last one maybe partial (-(-n // b): n / b rounded up).
+        n_blocks=int(np.prod(-(-np.array(shape3) // (tile * block)))),
+        sums={},
     )
 
 
@@ -137,11 +145,34 @@ def _kept(
 
 def _padded_into(g: _Geometry, pos: NDArray[np.float64]) -> NDArray[np.float64]:
     # _padded into a buffer of the workspace's: the kernel reads it during the pass only.
-    out = g.pos3.get(pos.shape[0])
+    n, d = pos.shape
+    out = g.pos3.get(n)
     if out is None:
-        out = g.pos3[pos.shape[0]] = np.zeros((pos.shape[0], 3))
-    out[:, 3 - pos.shape[1] :] = pos
+        out = g.pos3[n] = np.zeros((n, 3))
+    if n <= 64:
+        out[:, 3 - d :] = pos
+    else:
+        # numpy copies a block of rows row by row: 7 us for 1000 agents, where a copy
+        # per axis takes 2.
+        for k in range(d):
+            out[:, 3 - d + k] = pos[:, k]
     return out
+
+
+def _sums_for(g: _Geometry, n_chunks: int, n_agents: int) -> tuple[NDArray[np.float64], ...]:
+    # The kernel's partial sums, kept for the next pass (the sweep zeroes each chunk's
+    # as it takes it): made afresh, they were 3 allocations and page faults a pass.
+    key = (n_chunks, n_agents)
+    sums = g.sums.get(key)
+    if sums is None:
+        g.sums.clear()  # the last pass's only
+        sums = g.sums[key] = (
+            np.empty((n_chunks, n_agents)),
+            np.empty((n_chunks, n_agents, 3)),
+            np.empty(n_chunks),
+            np.empty((n_chunks, n_agents)),
+        )
+    return sums
 
 
 def numba_pass(
@@ -224,7 +255,7 @@ def numba_pass(
     out = np.empty(n * (2 + 2 * d))  # laid out by _numba_kernel._finish
     if g.serial:
         objective = _kernel().fused_pass_serial(
-            g.geom, (pos3, *team.compiled), fields, flags, dv, out
+            g.geom, (pos3, *team.compiled), fields, flags, _sums_for(g, 1, n), dv, out
         )
     else:
         import numba
@@ -232,12 +263,13 @@ def numba_pass(
         if config.NUM_THREADS is not None:
             numba.set_num_threads(config.NUM_THREADS)
         threads = numba.get_num_threads()
+        n_chunks = max(1, min(g.n_blocks, config.CHUNKS_PER_THREAD * threads))
         objective = _kernel().fused_pass(
             g.geom,
             (pos3, *team.compiled),
             fields,
             flags,
-            config.CHUNKS_PER_THREAD * threads,
+            _sums_for(g, n_chunks, n),
             threads,
             dv,
             out,

@@ -168,6 +168,20 @@ def _bitcast(typingctx, x):
     return to(x), codegen
 
 
+@intrinsic
+def _take(typingctx, counter):
+    """``counter[0]``, which it then increments, atomically: threads that share the
+    counter each take a number no other takes."""
+    if not (isinstance(counter, types.Array) and counter.dtype == types.int64):
+        return None
+
+    def codegen(context, builder, signature, args):
+        data = context.make_array(signature.args[0])(context, builder, args[0]).data
+        return builder.atomic_rmw("add", data, ir.IntType(64)(1), "monotonic")
+
+    return types.int64(counter), codegen
+
+
 _INV_LN2 = 1.4426950408889634
 # ln 2 in two parts (fdlibm's): the first with 21 trailing zero bits, so that n times it
 # is exact for every n here.
@@ -928,11 +942,15 @@ _call_exps = _through(_exps)
 
 # No C wrapper (no_cfunc_wrapper): only Python calls it.
 @numba.njit(cache=True, nogil=True, no_cfunc_wrapper=True)  # type: ignore[call-overload]
-def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h, part_ha, leaves):
-    """Sweep the blocks of chunks ``c0`` to ``c1 - 1`` of ``n_chunks``, chunk ``c``
-    holding the blocks ``c, c + n_chunks, ...``; adds into ``part_h[c]`` their sum of
-    ``phi * f_best``, into ``part_s0[c]`` and ``part_s1[c]`` each agent's centroid sums
-    and into ``part_ha[c]`` its share of that sum.
+def _sweep(taken, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h, part_ha, leaves):
+    """Sweep chunks of ``n_chunks`` until none is left, chunk ``c`` the ``c``-th of
+    ``n_chunks`` runs of consecutive blocks as equal as can be: the next chunk is the
+    number in ``taken[0]``, which each sweep sharing it increments as it takes one
+    (:func:`_take`). Adds into ``part_h[c]``
+    their sum of ``phi * f_best``, into ``part_s0[c]`` and ``part_s1[c]`` each agent's
+    centroid sums and into ``part_ha[c]`` its share of that sum: each chunk's sums are
+    those of its blocks in their order, whichever thread took it. A chunk's sums are set
+    to zero when it is taken, so that they may hold anything before the pass.
 
     ``geom`` is (ax, ay, az, tile, block, dense), ``team`` (pos, kind, pa, pb, r2max),
     ``fields`` (phi, labels, value, phi_out, mask) and ``flags`` (log_space,
@@ -1067,14 +1085,28 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
     # the sweep's compiled code. One exit, a break: Python compiles the condition of a
     # `while` twice, and numba releases every array where each copy exits.
     n_blocks = nbx * nby * nbz
+    c = np.int64(-1)
     b = np.int64(-1)
+    b_end = np.int64(0)  # no chunk taken yet
     while True:
         b += 1
-        if b == n_blocks:
-            break
-        c = b % n_chunks
-        if c < c0 or c >= c1:
-            continue
+        if b == b_end:
+            # The chunk is done (or none was taken yet): the next one that no sweep has
+            # taken, if any. Taken while sweeping, not dealt beforehand: a thread that
+            # another program slows down, or that has the costlier blocks, takes fewer
+            # (2 threads, 1000 Gaussian agents: medians 6.25 -> 4.86 ms).
+            c = _take(taken)
+            if c >= n_chunks:
+                break
+            b = c * n_blocks // n_chunks
+            b_end = (c + 1) * n_blocks // n_chunks
+            # Its sums start here: the caller's buffers are reused from pass to pass.
+            part_h[c] = 0.0
+            for j in range(n_agents):
+                part_s0[c, j] = 0.0
+                part_ha[c, j] = 0.0
+                for k in range(3):
+                    part_s1[c, j, k] = 0.0
         # Blocks are numbered in C order over (nbx, nby, nbz), like the cells, so that
         # consecutive blocks of a chunk touch neighbouring memory.
         bx0 = (b // (nbz * nby)) * bx
@@ -1290,13 +1322,16 @@ def _sweep(c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h
         )  # fmt: skip
 
 
-def fused_pass(geom, team, fields, flags, n_chunks, n_threads, dv, out):
+def fused_pass(geom, team, fields, flags, sums, n_threads, dv, out):
     """Label every cell and accumulate per-agent centroid sums, on ``n_threads`` threads.
 
     Two levels of pruning: each block of ``block`` tiles keeps the agents that can win
     somewhere in it; each tile keeps those of its block's agents that can win somewhere
-    in the tile. Blocks are dealt round-robin to ``n_chunks`` independent partial sums,
-    and the chunks in equal runs to the threads, so the sums do not depend on timing.
+    in the tile. The blocks, in C order, are cut into ``n_chunks`` runs, each with its
+    own partial sums, and each thread takes the next chunk left when it is done with
+    one: the sums are each chunk's, in its blocks' order, so they do not depend on
+    timing. Runs, not blocks dealt round-robin, so that a thread goes on with the next
+    block along the rows, in memory after the last.
 
     The threads are Python's, each running the compiled sweep with the GIL released,
     not numba's ``prange``: a parallel numba function links in, optimizes and emits
@@ -1322,8 +1357,11 @@ def fused_pass(geom, team, fields, flags, n_chunks, n_threads, dv, out):
         Compare log f (all sensors Gaussian) rather than f; accumulate centroid sums;
         apply the search update into ``phi_out`` (and accumulate the sums with the
         updated density); read ``mask``.
-    n_chunks : int
-        Independent partial sums; a few per thread balances uneven blocks.
+    sums : tuple of float64 arrays (part_s0, part_s1, part_h, part_ha)
+        Of shapes ``(n_chunks, n_agents)``, ``(n_chunks, n_agents, 3)``, ``(n_chunks,)``
+        and ``(n_chunks, n_agents)``: each chunk's partial sums (see :func:`_sweep`),
+        whatever they hold before; ``n_chunks`` at most the number of blocks. A few chunks
+        per thread balance uneven blocks.
     n_threads : int
         Threads that share the chunks, the calling one included.
 
@@ -1338,28 +1376,13 @@ def fused_pass(geom, team, fields, flags, n_chunks, n_threads, dv, out):
     objective : float
         The sum over assigned cells of ``phi * f_best * dv`` (density before any search).
     """
-    ax, ay, az, tile, block, _ = geom
-    n_agents = team[0].shape[0]
-    n_blocks = 1
-    for k, n in enumerate((ax.size, ay.size, az.size)):
-        b = tile[k] * block[k]
-        n_blocks *= (n + b - 1) // b
-    n_chunks = max(1, min(n_blocks, n_chunks))
+    n_chunks = sums[0].shape[0]
     n_threads = max(1, min(n_chunks, n_threads))
-    part_s0 = np.zeros((n_chunks, n_agents))
-    part_s1 = np.zeros((n_chunks, n_agents, 3))
-    part_h = np.zeros(n_chunks)
-    part_ha = np.zeros((n_chunks, n_agents))
-    leaves = _LEAVES or _link(
-        (0, 1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h, part_ha)
-    )
+    args = (np.zeros(1, dtype=np.int64), n_chunks, geom, team, fields, flags, *sums)
+    leaves = _LEAVES or _link(args)
 
     def run(t):
-        # Thread t takes the t-th of n_threads equal runs of chunks.
-        c0, c1 = t * n_chunks // n_threads, (t + 1) * n_chunks // n_threads
-        _sweep(
-            c0, c1, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h, part_ha, leaves
-        )
+        _sweep(*args, leaves)
 
     others = _submit(run, range(1, n_threads))
     try:
@@ -1370,7 +1393,7 @@ def fused_pass(geom, team, fields, flags, n_chunks, n_threads, dv, out):
         _wait(others)
     for f in others:
         f.result()
-    return _finish(part_s0, part_s1, part_h, part_ha, team[0], dv, out)
+    return _finish(*sums, team[0], dv, out)
 
 
 class _Threads:
@@ -1449,7 +1472,7 @@ def _wait(futures: list[Future[None]]) -> None:
         raise pending
 
 
-def fused_pass_serial(geom, team, fields, flags, dv, out):
+def fused_pass_serial(geom, team, fields, flags, sums, dv, out):
     """:func:`fused_pass` on the calling thread: for small grids, where waking the pass
     threads costs more than the sweep itself.
 
@@ -1457,14 +1480,9 @@ def fused_pass_serial(geom, team, fields, flags, dv, out):
     code of every function it calls, and optimizes and emits all of it once more, which
     made this three-line wrapper 3 s of a machine's first run.
     """
-    n_agents = team[0].shape[0]
-    s0 = np.zeros((1, n_agents))
-    s1 = np.zeros((1, n_agents, 3))
-    h_sum = np.zeros(1)
-    h_agent = np.zeros((1, n_agents))
-    args = (0, 1, 1, geom, team, fields, flags, s0, s1, h_sum, h_agent)
+    args = (np.zeros(1, dtype=np.int64), 1, geom, team, fields, flags, *sums)
     _sweep(*args, _LEAVES or _link(args))
-    return _finish(s0, s1, h_sum, h_agent, team[0], dv, out)
+    return _finish(*sums, team[0], dv, out)
 
 
 # Called from Python once a pass, after the sweep: in one compiled loop, not the dozen
