@@ -615,6 +615,30 @@ def test_a_sweep_takes_the_chunks_no_other_took(monkeypatch):
             assert np.all(block == 99) == (b < first), (k, b)
 
 
+def test_chunks_without_blocks_sum_to_zero(monkeypatch):
+    """More chunks than blocks (the adapter never asks for them, a direct call may): the
+    chunks with no block sum to zero, and the sweep reads no block past the grid's."""
+    from gvsearch.core import _numba_kernel as kernel
+
+    grid, pos, team, phi = _parallel_setup(monkeypatch)  # 49 blocks
+    seen = []
+    compiled = kernel.fused_pass
+    monkeypatch.setattr(kernel, "fused_pass", lambda *a: seen.append(a) or compiled(*a))
+    _threaded_pass(monkeypatch, 2, grid, pos, team, phi)
+    geom, team3, fields, flags, sums, n_threads, dv, out = seen[0]
+    for n_chunks in (49, 50, 98, 160):
+        many = tuple(np.full((n_chunks, *a.shape[1:]), np.nan) for a in sums)
+        other = np.empty_like(out)
+        objective = compiled(geom, team3, fields, flags, many, n_threads, dv, other)
+        # Every block in a chunk of its own, in order, between chunks of none.
+        assert np.sum(many[2] == 0.0) == n_chunks - 49 and np.all(np.isfinite(many[2]))
+        if n_chunks == 49:
+            expected = (objective, other.copy())
+        else:
+            assert objective == expected[0]
+            assert np.array_equal(other, expected[1])
+
+
 def test_threads_with_their_own_thread_counts_pass_at_once(monkeypatch):
     """numba's thread count is per thread: two callers at once, each with its own, share
     the pass threads (a pool replaced for the other's size refused their work)."""

@@ -1090,7 +1090,7 @@ def _sweep(taken, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h,
     b_end = np.int64(0)  # no chunk taken yet
     while True:
         b += 1
-        if b == b_end:
+        if b >= b_end:
             # The chunk is done (or none was taken yet): the next one that no sweep has
             # taken, if any. Taken while sweeping, not dealt beforehand: a thread that
             # another program slows down, or that has the costlier blocks, takes fewer
@@ -1107,6 +1107,10 @@ def _sweep(taken, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h,
                 part_ha[c, j] = 0.0
                 for k in range(3):
                     part_s1[c, j, k] = 0.0
+            if b == b_end:
+                # No block (more chunks than blocks): take the next chunk.
+                b -= 1
+                continue
         # Blocks are numbered in C order over (nbx, nby, nbz), like the cells, so that
         # consecutive blocks of a chunk touch neighbouring memory.
         bx0 = (b // (nbz * nby)) * bx
@@ -1360,8 +1364,9 @@ def fused_pass(geom, team, fields, flags, sums, n_threads, dv, out):
     sums : tuple of float64 arrays (part_s0, part_s1, part_h, part_ha)
         Of shapes ``(n_chunks, n_agents)``, ``(n_chunks, n_agents, 3)``, ``(n_chunks,)``
         and ``(n_chunks, n_agents)``: each chunk's partial sums (see :func:`_sweep`),
-        whatever they hold before; ``n_chunks`` at most the number of blocks. A few chunks
-        per thread balance uneven blocks.
+        whatever they hold before; ``n_chunks`` at least 1 (a chunk with no block, where
+        there are more chunks than blocks, sums to zero). A few chunks per thread balance
+        uneven blocks.
     n_threads : int
         Threads that share the chunks, the calling one included.
 

@@ -84,7 +84,8 @@ class Workspace:
         self.prepared: dict[str, Any] = {}
 
     def buffers(self) -> tuple[NDArray, ...]:
-        """Every array a pass with this workspace writes."""
+        """Every grid-shaped array a pass with this workspace writes: the labels, the
+        values and the searched densities (its backends' other buffers are theirs)."""
         return (self.labels, self.value, *self._phi)
 
     def owns(self, a: NDArray) -> bool:
