@@ -88,6 +88,26 @@ name = "hsds"
     assert len(a.resolved().agents) == 5  # written out explicitly
 
 
+@settings(max_examples=60, deadline=None)
+@given(
+    n=st.integers(3, 300),
+    d=st.integers(1, 3),
+    seed=st.integers(0, 2**32 - 1),
+    scale=st.floats(-3, 3),
+)
+def test_the_quadratic_form_is_einsums(n, d, seed, scale):
+    """The mixture bumps' ``(q - m)' S^-1 (q - m)``: the same numbers, bit for bit, as
+    the einsum it replaced, for any spread and any symmetric positive inverse."""
+    from gvsearch.scenarios._scenario import quadratic_form
+
+    rng = np.random.default_rng(seed)
+    diff = rng.normal(size=(n, d)) * 10.0 ** rng.uniform(scale - 1, scale + 1, size=(n, d))
+    a = rng.normal(size=(d, d))
+    inv = a @ a.T + np.eye(d) * rng.uniform(0.01, 2.0)
+    expected = np.einsum("ni,ij,nj->n", diff, inv, diff)
+    assert np.array_equal(quadratic_form(diff, inv), expected)
+
+
 def test_mixture_and_file_densities(tmp_path):
     mix = (
         BASE
