@@ -28,6 +28,7 @@ import argparse
 import importlib
 import io
 import re
+import shutil
 import subprocess
 import sys
 import tarfile
@@ -56,23 +57,30 @@ def _copy_at(rev: str) -> Path:
     per commit (kept: numba's cache of its kernel is keyed by the files' paths)."""
     commit = _git("rev-parse", "--verify", f"{rev}^{{commit}}").decode().strip()
     folder = Path(tempfile.gettempdir()) / f"gvsearch-versions-{commit}"
-    if (folder / BASE / "__init__.py").exists():
+    package = folder / BASE / "__init__.py"
+    if package.exists():
         return folder
+    if folder.exists():
+        raise SystemExit(f"{folder} exists but holds no {BASE} package: move it away")
     # Made beside, then renamed into place: an interrupted copy is never taken for one.
     work = Path(tempfile.mkdtemp(prefix=f"{folder.name}-", dir=folder.parent))
-    with tarfile.open(fileobj=io.BytesIO(_git("archive", commit, "src/gvsearch"))) as tar:
-        tar.extractall(work, filter="data")
-    (work / "src" / "gvsearch").rename(work / BASE)
-    (work / "src").rmdir()
-    for path in (work / BASE).rglob("*.py"):
-        text = path.read_text()
-        renamed = re.sub(r"\b(from|import) gvsearch\b", rf"\1 {BASE}", text)
-        if renamed != text:
-            path.write_text(renamed)
     try:
+        with tarfile.open(fileobj=io.BytesIO(_git("archive", commit, "src/gvsearch"))) as tar:
+            tar.extractall(work, filter="data")
+        (work / "src" / "gvsearch").rename(work / BASE)
+        (work / "src").rmdir()
+        for path in (work / BASE).rglob("*.py"):
+            text = path.read_text()
+            renamed = re.sub(r"\b(from|import) gvsearch\b", rf"\1 {BASE}", text)
+            if renamed != text:
+                path.write_text(renamed)
         work.rename(folder)
-    except OSError:  # another run made it meanwhile
-        pass
+    except OSError:
+        if not package.exists():  # not another run that made it meanwhile
+            raise
+    finally:
+        if work.exists():
+            shutil.rmtree(work)  # this run's own copy, not renamed into place
     return folder
 
 
@@ -121,7 +129,10 @@ def main() -> None:
     if args.rounds < 1 or args.calls < 1:
         ap.error("--rounds and --calls must be 1 or more")
     sys.path[:0] = [str(ROOT / "src"), str(_copy_at(args.rev))]
-    versions = {v: _cases(name) for v, name in (("base", BASE), ("now", "gvsearch"))}
+    try:
+        versions = {v: _cases(name) for v, name in (("base", BASE), ("now", "gvsearch"))}
+    except (ImportError, AttributeError) as exc:
+        raise SystemExit(f"cannot build the cases with {args.rev}'s gvsearch: {exc}") from None
     for fns in versions.values():
         for c in wanted:
             fns[c]()  # compiled (or loaded) before any timing

@@ -275,7 +275,7 @@ def _threaded_pass(monkeypatch, threads, grid, pos, team, phi):
 
 def test_the_parallel_sums_do_not_depend_on_the_threads(monkeypatch):
     """Each chunk of blocks has its own partial sums, and the chunks are summed in one
-    order: the same bits with 1 to 5 threads sharing the chunks (the chunk count is
+    order: the same bits with 1 to 6 threads sharing the chunks (the chunk count is
     fixed here), and the serial pass's labels."""
     from gvsearch.core import config
 

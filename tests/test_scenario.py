@@ -88,16 +88,19 @@ name = "hsds"
     assert len(a.resolved().agents) == 5  # written out explicitly
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=80, deadline=None)
 @given(
-    n=st.integers(3, 300),
+    n=st.integers(1, 300),
     d=st.integers(1, 3),
     seed=st.integers(0, 2**32 - 1),
-    scale=st.floats(-3, 3),
+    scale=st.sampled_from([-300.0, -3.0, 0.0, 3.0, 150.0, 300.0]),
 )
 def test_the_quadratic_form_is_einsums(n, d, seed, scale):
     """The mixture bumps' ``(q - m)' S^-1 (q - m)``: the same numbers, bit for bit, as
-    the einsum it replaced, for any spread and any symmetric positive inverse."""
+    the einsum it replaced, for any spread (up to overflow) and any symmetric positive
+    inverse, and no more warnings than einsum gives."""
+    import warnings
+
     from gvsearch.scenarios._scenario import quadratic_form
 
     rng = np.random.default_rng(seed)
@@ -105,7 +108,9 @@ def test_the_quadratic_form_is_einsums(n, d, seed, scale):
     a = rng.normal(size=(d, d))
     inv = a @ a.T + np.eye(d) * rng.uniform(0.01, 2.0)
     expected = np.einsum("ni,ij,nj->n", diff, inv, diff)
-    assert np.array_equal(quadratic_form(diff, inv), expected)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert np.array_equal(quadratic_form(diff, inv), expected, equal_nan=True)
 
 
 def test_mixture_and_file_densities(tmp_path):

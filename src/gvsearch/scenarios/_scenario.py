@@ -119,15 +119,20 @@ class UniformDensity(_Model):
 def quadratic_form(diff: NDArray[np.float64], inv: NDArray[np.float64]) -> NDArray[np.float64]:
     """``diff[n] @ inv @ diff[n]`` for each row, shape (n,).
 
-    The sums of ``np.einsum("ni,ij,nj->n", diff, inv, diff)`` (its reference in the
-    tests), in its order for a C-contiguous ``diff`` of 3 rows or more, one numpy
-    operation per term: 5x faster (einsum's three-operand loop took 0.38 ms per bump on
-    10^4 cells, two thirds of a learning environment's reset).
+    The same numbers as ``np.einsum("ni,ij,nj->n", diff, inv, diff)`` (its reference in
+    the tests), bit for bit: for 3 rows or more einsum adds the terms in this loop's
+    order, a few whole-array operations per term, 2.5-5x faster in 2-D (einsum's
+    three-operand loop took 0.38 ms per bump on 10^4 cells, two thirds of a learning
+    environment's reset); for fewer it orders them otherwise, and is called itself.
+    Silent on overflow, as einsum is: an infinite form is a bump that vanishes there.
     """
+    if diff.shape[0] < 3:
+        return np.einsum("ni,ij,nj->n", diff, inv, diff)
     out = np.zeros(diff.shape[0])
-    for i in range(inv.shape[0]):
-        for j in range(inv.shape[1]):
-            out += (diff[:, i] * inv[i, j]) * diff[:, j]
+    with np.errstate(over="ignore", invalid="ignore"):
+        for i in range(inv.shape[0]):
+            for j in range(inv.shape[1]):
+                out += (diff[:, i] * inv[i, j]) * diff[:, j]
     return out
 
 
