@@ -150,7 +150,7 @@ def _padded_into(g: _Geometry, pos: NDArray[np.float64]) -> NDArray[np.float64]:
     if out is None:
         out = g.pos3[n] = np.zeros((n, 3))
     if n <= 64:
-        out[:, 3 - d :] = pos
+        out[:, 3 - d :] = pos  # one copy: 0.5 us for 5 agents, against 0.9 per axis
     else:
         # numpy copies a block of rows row by row: 7 us for 1000 agents, where a copy
         # per axis takes 2.
@@ -161,7 +161,7 @@ def _padded_into(g: _Geometry, pos: NDArray[np.float64]) -> NDArray[np.float64]:
 
 def _sums_for(g: _Geometry, n_chunks: int, n_agents: int) -> tuple[NDArray[np.float64], ...]:
     # The kernel's partial sums, kept for the next pass (the sweep zeroes each chunk's
-    # as it takes it): made afresh, they were 3 allocations and page faults a pass.
+    # as it takes it): made afresh, they were 4 allocations and page faults a pass.
     key = (n_chunks, n_agents)
     sums = g.sums.get(key)
     if sums is None:
