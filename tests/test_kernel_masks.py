@@ -151,9 +151,9 @@ def test_threaded_and_serial_kernels_agree(ndim, monkeypatch):
 @pytest.mark.parametrize("dense", [(16, 0), (5, 0), (7, 3), (16, 16)])
 def test_blocks_of_many_candidates_with_shorter_rows_agree(ndim, dense, monkeypatch):
     """A block with more than config.DENSE_CANDIDATES candidates has tiles of
-    config.DENSE_ROW cells along the rows: every block (0), blocks of a few (3), and
-    the default on a team dense enough to have such blocks, with row lengths that do
-    not divide the block (5, 7), masked or not, searching or not."""
+    config.DENSE_ROW cells along the rows: every block (0), blocks of a few (3) or of
+    many (16), with row lengths that do not divide the block (5, 7), masked or not,
+    searching or not."""
     monkeypatch.setattr(config, "DENSE_ROW", dense[0])
     monkeypatch.setattr(config, "DENSE_CANDIDATES", dense[1])
     rng = np.random.default_rng([ndim, *dense])

@@ -18,7 +18,7 @@ from gvsearch.core import _numba_backend, config
 from gvsearch.core._partition import evaluate
 from gvsearch.core._team import Team, Workspace
 from gvsearch.space._domain import Domain, as_domain
-from test_kernels import _box_candidates, assert_same_pass
+from test_kernels import _box_candidates, _row_narrowing, assert_same_pass
 
 # A grid whose rows (the last axis) are 1e-162 a cell: squared distances along a row,
 # the scores -r^2 of quadratic sensors, are subnormal numbers (below 2.2e-308), whose
@@ -28,17 +28,19 @@ _TINY_ROW = gv.Grid([0.0, 0.0], [1e-145, 64e-162], (1, 64))
 
 
 def test_dominance_in_the_subnormal_range_is_checked_with_the_kernel_arithmetic():
-    """_dominated's margin, 1e-12 of the terms' size, underflows to zero when every term
-    is subnormal: the ends of the row then decide alone, while the rounding of d * d
-    (not relative there) ties or reverses the two scores inside the row."""
-    from gvsearch.core._numba_kernel import _dominated
+    """_row_dominance's margin, 1e-12 of the terms' size, underflows to zero when every
+    term is subnormal: the ends of the row then decide alone, while the rounding of
+    d * d (not relative there) ties or reverses the two scores inside the row."""
+    from gvsearch.core._sensors import KIND_QUADRATIC
 
     cj, ck = 3.4286023972380887e-161, 3.4208387917383148e-161
     z = _TINY_ROW.axes[1][:32]  # the cells of the row's first tile
     lo, hi = float(z[0]), float(z[-1])
     sj = 0.0 - 1.0 * (0.0 + (z - cj) * (z - cj))
     sk = 0.0 - 1.0 * (0.0 + (z - ck) * (z - ck))
-    if _dominated(0.0, 1.0, 0.0, cj, 0.0, 1.0, 0.0, ck, lo, hi):
+    pos = np.array([[0.0, 0.0, cj], [0.0, 0.0, ck]])
+    kind, ones, row = np.full(2, KIND_QUADRATIC), np.ones(2), np.zeros(1)
+    if _row_narrowing()(pos, kind, 0 * ones, ones, np.inf * ones, row, row, lo, hi)[0, 0]:
         assert np.all(sj < sk), f"j drops out yet reaches k at cells {np.flatnonzero(sj >= sk)}"
 
 

@@ -143,38 +143,114 @@ def test_mixed_teams_rank_near_ties_alike():
         cases += 1
 
 
+@functools.cache
+def _row_narrowing():
+    # Compiled once: _row_dominance has no wrapper for Python to call it through.
+    import numba
+
+    from gvsearch.core._numba_kernel import _FORM, _form, _row_dominance
+
+    @numba.njit
+    def dropped(pos, kind, pa, pb, r2max, qx, qy, lo, hi):
+        n, n_rows = pos.shape[0], qx.size
+        ids = np.arange(n)
+        form = np.empty((_FORM, n))
+        _form(ids, n, pos, kind, pa, pb, r2max, True, form)
+        upper = np.zeros((n, n_rows))
+        _row_dominance(ids, n, n_rows, qx, qy, lo, hi, form, upper, np.empty((n, 3, n_rows)))
+        return upper == -np.inf
+
+    return dropped
+
+
+def _row_scores(pos, kind, pa, pb, r2max, qx, qy, z):
+    """The kernel's scores of each agent on each row at each ``z``: shape (agents, rows,
+    points), -inf out of range."""
+    from gvsearch.core._sensors import KIND_QUADRATIC
+
+    ex = qx[None, :] - pos[:, 0, None]
+    ey = qy[None, :] - pos[:, 1, None]
+    d = z[None, None, :] - pos[:, 2, None, None]
+    r2 = (ex * ex + ey * ey)[:, :, None] + d * d
+    quadratic = (kind == KIND_QUADRATIC)[:, None, None]
+    score = np.where(quadratic, -r2, pa[:, None, None] - pb[:, None, None] * r2)
+    return np.where(r2 <= r2max[:, None, None], score, -np.inf)
+
+
 @settings(max_examples=400, deadline=None)
 @given(
     a=st.tuples(st.floats(-50, 0), st.floats(-50, 0)),
     b=st.tuples(st.floats(1e-4, 1e3), st.floats(1e-4, 1e3)),
-    r=st.tuples(st.floats(0, 100), st.floats(0, 100)),
+    y=st.tuples(st.floats(-10, 10), st.floats(-10, 10)),
     c=st.tuples(st.floats(-20, 20), st.floats(-20, 20)),
     lo=st.floats(-20, 20),
     length=st.floats(0, 10),
     same_b=st.booleans(),
 )
 # A concave difference that peaks above zero inside the row, below zero at both ends.
-@example(a=(-1.5, -2.0), b=(2.0, 1.0), r=(0, 0), c=(0, 0), lo=-2.0, length=4.0, same_b=False)
-def test_a_dominated_row_candidate_loses_every_cell(a, b, r, c, lo, length, same_b):
-    """_dominated may drop agent j only if its score is below agent k's everywhere on the
-    row, as the kernel computes both; and where j is far below (beyond the margin and its
-    absolute floor), it does drop it."""
-    from gvsearch.core._numba_kernel import _dominated
+@example(a=(-1.5, -2.0), b=(2.0, 1.0), y=(0, 0), c=(0, 0), lo=-2.0, length=4.0, same_b=False)
+def test_a_dominated_row_candidate_loses_every_cell(a, b, y, c, lo, length, same_b):
+    """Of two candidates, _row_dominance may drop agent j from a row only if its score
+    is below agent k's everywhere on the row, as the kernel computes both; and where j
+    is far below (beyond the margin and its absolute floor), it does drop it."""
+    from gvsearch.core._sensors import KIND_GAUSSIAN
 
     bj, bk = (b[0], b[0]) if same_b else b
     hi = lo + length
     z = np.concatenate([np.linspace(lo, hi, 257), [lo, hi]])
     if bj != bk:  # the vertex of the difference, where a concave one peaks
         z = np.append(z, np.clip((bj * c[0] - bk * c[1]) / (bj - bk), lo, hi))
-    sj = a[0] - bj * (r[0] + (z - c[0]) * (z - c[0]))
-    sk = a[1] - bk * (r[1] + (z - c[1]) * (z - c[1]))
-    dominated = _dominated(a[0], bj, r[0], c[0], a[1], bk, r[1], c[1], lo, hi)
+    pos = np.array([[0.0, y[0], c[0]], [0.0, y[1], c[1]]])
+    kind = np.full(2, KIND_GAUSSIAN)
+    pa, pb, r2max, row = np.array(a), np.array([bj, bk]), np.full(2, np.inf), np.zeros(1)
+    sj, sk = _row_scores(pos, kind, pa, pb, r2max, row, row, z)[:, 0]
+    dominated = _row_narrowing()(pos, kind, pa, pb, r2max, row, row, lo, hi)[0, 0]
     if dominated:
         assert np.all(sj < sk)
+    r = max(y[0] * y[0], y[1] * y[1])
     far = max(abs(lo - c[0]), abs(hi - c[0]), abs(lo - c[1]), abs(hi - c[1]))
-    size = abs(a[0]) + abs(a[1]) + (bj + bk) * (max(r) + far * far)
+    size = abs(a[0]) + abs(a[1]) + (bj + bk) * (r + far * far)
     if np.max(sj - sk) < -(1e-6 * size + 1e-290) and bj <= bk:
         assert dominated
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    n=st.integers(2, 7),
+    n_rows=st.integers(1, 40),
+    family=st.sampled_from(["gaussian", "quadratic"]),
+    ndim=st.sampled_from([2, 3]),
+    reach=st.booleans(),
+)
+def test_row_dominance_drops_only_agents_that_win_no_cell(seed, n, n_rows, family, ndim, reach):
+    """_row_dominance, all rows of a tile and all pairs of candidates at once, drops an
+    agent from a row only where another scores strictly higher at every point of the
+    row that the dropped one reaches, as the kernel scores them; and it drops an agent
+    with another's sensor far behind it on every row that the other reaches whole."""
+    from gvsearch.core._sensors import KIND_GAUSSIAN, KIND_QUADRATIC
+
+    rng = np.random.default_rng(seed)
+    lo = rng.uniform(-5.0, 5.0)
+    hi = lo + rng.uniform(0.0, 2.0)
+    pos = rng.uniform(-3.0, 3.0, (n + 1, 3))
+    pos[:, 2] += lo
+    pos[n] = pos[0] + [0.0, 50.0, 0.0]  # behind agent 0 on every row, with its sensor
+    qx, qy = rng.uniform(-1.0, 1.0, n_rows), rng.uniform(-1.0, 1.0, n_rows)
+    if ndim == 2:  # the kernel's padded axis
+        qx[:] = pos[:, 0] = 0.0
+    kind = np.full(n + 1, KIND_GAUSSIAN if family == "gaussian" else KIND_QUADRATIC)
+    pa, pb = np.log(rng.uniform(0.1, 1.0, n + 1)), rng.uniform(0.01, 5.0, n + 1)
+    r2max = rng.uniform(1.0, 40.0, n + 1) if reach else np.full(n + 1, np.inf)
+    pa[n], pb[n], r2max[n] = pa[0], pb[0], np.inf
+    dropped = _row_narrowing()(pos, kind, pa, pb, r2max, qx, qy, lo, hi)
+    z = np.concatenate([np.linspace(lo, hi, 129), [lo, hi]])
+    score = _row_scores(pos, kind, pa, pb, r2max, qx, qy, z)
+    for m, t in zip(*np.nonzero(dropped)):
+        others = np.delete(score[:, t], m, axis=0).max(axis=0)
+        assert np.all((others > score[m, t]) | (score[m, t] == -np.inf)), (m, t)
+    whole = np.all(score[0] > -np.inf, axis=1)  # the rows agent 0 reaches whole
+    assert np.all(dropped[n, whole])
 
 
 @functools.cache
@@ -454,13 +530,13 @@ def test_a_leaf_called_with_other_types_is_a_typing_error():
 
     from gvsearch.core import _numba_kernel as kernel
 
-    def call(scores):
-        return kernel._call_references(0, scores, 3, 0.0, 1.0)
+    def call(values):
+        return kernel._call_exps(0, values, 3)
 
-    right = types.Array(types.float64, 2, "C")
+    right = types.Array(types.float64, 1, "C")
     numba.njit(call).compile((right,))  # compiled only: there is no leaf at address 0
-    wrong = types.Array(types.float32, 2, "C")
-    with pytest.raises(numba.core.errors.TypingError, match="_references is called with"):
+    wrong = types.Array(types.float32, 1, "C")
+    with pytest.raises(numba.core.errors.TypingError, match="_exps is called with"):
         numba.njit(call).compile((wrong,))
 
 

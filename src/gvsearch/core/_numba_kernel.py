@@ -17,7 +17,7 @@ monotone, so pruning never changes a label.
 The unit of work is a row of a tile along the grid's contiguous axis. Each tile's
 candidates are narrowed per row, by the same bounds and then by dominance: along a row
 each agent's score is a quadratic in the row coordinate, and an agent that another
-beats on the whole row, by a margin above rounding, is dropped (:func:`_dominated`).
+beats on the whole row, by a margin above rounding, is dropped (:func:`_row_dominance`).
 Blocks and tiles are narrowed alike, by the agent with the best score guaranteed on
 them (:func:`_candidates`).
 A row with one candidate is labelled, valued, searched and summed in one loop, a row
@@ -61,6 +61,7 @@ from ._sensors import KIND_GAUSSIAN, KIND_QUADRATIC
 from ._team import OUTSIDE, UNREACHED
 
 _NEG_INF = -math.inf
+_INF = math.inf
 # Below this log f the value is exp(log f) itself, not the product of its two split
 # factors (see _node): e^-700 is far above the smallest normal double (about e^-708),
 # so both factors stay normal above it.
@@ -253,11 +254,7 @@ _AHEAD = 4
 _LINE = 8
 
 
-# Rows shorter than this keep their candidates without the dominance tests: on 3-D's
-# rows of 16 cells, whose tiles are narrowed already, the tests cost more than the
-# ranking they save (one thread: 47 -> 45 ms); on 2-D's rows of 32 they still pay.
-_NARROW_MIN_ROW = 32
-# The relative size of the margin by which _dominated asks one score to stay below
+# The relative size of the margin by which _row_dominance asks one score to stay below
 # another: far above the rounding of a few operations (about 1e-15), far below any
 # difference that decides a label.
 _DOMINANCE_MARGIN = 1e-12
@@ -352,7 +349,7 @@ def _candidates(n_src, ids, form, box, linear, narrow, out_idx, ub, lb):
     box's farthest point. With ``narrow`` (scores of the form ``a - b r^2``: see _sweep)
     it must also escape dominance: the agent of that best guaranteed value, which
     reaches the whole box, must not beat it on the whole box by a margin (see
-    _dominated). ``linear``: some agents score ``exp(a - b r^2)`` (``form[6]``).
+    _row_dominance). ``linear``: some agents score ``exp(a - b r^2)`` (``form[6]``).
     Returns the count; ``out_idx`` receives the survivors' ids in index order. ``ub``
     and ``lb`` are scratch space, at least ``n_src`` long.
 
@@ -455,45 +452,60 @@ def _row_bounds(ids, n, n_rows, qx, qy, zn2, zf2, form, linear, upper, lower, be
             best[k] = max(best[k], lower[k])
 
 
-# With a wrapper, for the tests to call it from Python.
-@numba.njit(cache=True, error_model="numpy")
-def _dominated(aj, bj, rj, cj, ak, bk, rk, ck, lo, hi):
-    """Whether score ``s_j(z) = aj - bj (rj + (z - cj)^2)`` stays below ``s_k`` by a
-    margin for every ``z`` in ``[lo, hi]``, so that agent j can win no cell of the row.
+@_inner(pipeline_class=_NoAlias)
+def _row_dominance(ids, n, n_rows, qx, qy, lo, hi, form, upper, fixed):
+    """Drop candidate ``m`` from row ``t`` of a tile (``upper[m, t] = -inf``, which the
+    row's bound test then rejects) where another candidate ``k`` reaches the whole row
+    and beats it there by a margin: ``m`` then wins none of the row's cells.
 
-    ``s_j - s_k`` is the constant ``(aj - bj rj) - (ak - bk rk)`` plus a quadratic in
-    z, bounded by :func:`_axis_upper`.
+    On a row ``r_m`` away from agent m along the fixed axes, its score at ``z`` is
+    ``s_m(z) = a_m - b_m (r_m + (z - c_m)^2)`` (``a = 0, b = 1`` for a quadratic
+    sensor), so ``s_m - s_k`` is the constant ``(a_m - b_m r_m) - (a_k - b_k r_k)``
+    plus a quadratic in z, bounded on ``[lo, hi]`` by :func:`_axis_upper`, and m is
+    dropped where that bound stays below zero by :func:`_beaten`'s margin. Every pair
+    of candidates, all rows of the tile at once: the rows share the pair's in-row
+    bound and differ only in the constant, so each pair is one loop over the rows,
+    which vectorizes. The rows run from ``lo`` to ``hi`` along the contiguous axis;
+    ``ids``, ``qx``, ``qy`` and ``form`` as in :func:`_row_bounds`; ``fixed`` is
+    scratch space of shape ``(n, 3, n_rows)`` or larger.
     """
-    upper, size = _axis_upper(bj, cj, bk, ck, lo, hi)
-    upper += (aj - bj * rj) - (ak - bk * rk)
-    return _beaten(upper, size + abs(aj) + abs(ak) + bj * rj + bk * rk)
-
-
-@_inner()
-def _references(scores, n, lo, hi):
-    """The best of the row candidates ``0..n-1`` at the row's two ends and its middle,
-    among those that reach the whole row: up to three positions, -1 where none.
-
-    The row runs from ``lo`` to ``hi`` along the contiguous axis; ``scores[m]`` holds
-    candidate m's score on it as ``(a, b, r, c, R^2)``: ``a - b (r + (z - c)^2)`` at
-    ``z`` within its squared range ``R^2``.
-    """
-    r0 = r1 = r2 = -1
-    for t in range(3):
-        z = lo if t == 0 else (hi if t == 2 else 0.5 * (lo + hi))
-        best = _NEG_INF
-        arg = -1
-        for m in range(n):
-            r, c = scores[m, 2], scores[m, 3]
-            far = max(abs(lo - c), abs(hi - c))
-            d = z - c  # squared d * d, as in _axis_upper
-            s = scores[m, 0] - scores[m, 1] * (r + d * d)
-            if r + far * far <= scores[m, 4] and s > best:
-                best = s
-                arg = m
-        if arg != r0 and arg != r1:
-            r0, r1, r2 = arg, r0, r1
-    return r0, r1, r2
+    for m in range(n):
+        j = ids[m]
+        px, py, a, b, reach = form[0, j], form[1, j], form[3, j], form[4, j], form[5, j]
+        far = max(abs(lo - form[2, j]), abs(hi - form[2, j]))
+        far2 = far * far
+        s, size, sd = fixed[m, 0], fixed[m, 1], fixed[m, 2]
+        for t in range(n_rows):
+            k = np.uint64(t)  # unsigned: numba's negative-index wraparound does not vectorize
+            ex = qx[k] - px
+            ey = qy[k] - py
+            r = ex * ex + ey * ey
+            # The agent's constant and the magnitude of the terms it involves, which
+            # the margin is relative to.
+            own = a - b * r
+            s[k] = own
+            size[k] = abs(a) + b * r
+            # As the one that beats: -inf where it does not reach the whole row, which
+            # makes every test against it fail (the bound becomes +inf).
+            sd[k] = own if r + far2 <= reach else _NEG_INF
+    for m in range(n):
+        j = ids[m]
+        bj, cj = form[4, j], form[2, j]
+        um = upper[m]
+        sm, tm = fixed[m, 0], fixed[m, 1]
+        for o in range(n):
+            if o == m:
+                continue
+            i = ids[o]
+            g, g_size = _axis_upper(bj, cj, form[4, i], form[2, i], lo, hi)
+            so, to = fixed[o, 2], fixed[o, 1]
+            for t in range(n_rows):
+                k = np.uint64(t)
+                beaten = _beaten(g + (sm[k] - so[k]), g_size + tm[k] + to[k])
+                # A sum, not a selection: LLVM turns the store of a selection between
+                # -inf and the value it loaded into a masked store, slow on Zen. A score
+                # plus 0.0 is the same number (up to the sign of a zero).
+                um[k] = um[k] + (_NEG_INF if beaten else 0.0)
 
 
 @_inner()
@@ -561,7 +573,7 @@ def _node(mode, a, b, r2, eb, er, fe):
 
 
 # The scalar helpers of the row loops (_node, _cell, _searched, _ranked, _label) and of
-# the bounds (_exp, _beaten, _dominated) are plain calls, which LLVM inlines: inlined by
+# the bounds (_exp, _beaten) are plain calls, which LLVM inlines: inlined by
 # numba (inline="always"), each call site was typed and lowered anew, which made _tile's
 # compilation 4.4 s instead of 3.5 s of a machine's first run, for the same code.
 @_inner()
@@ -930,12 +942,12 @@ def _through(leaf: Any) -> Any:
 
 
 _call_tile = _through(_tile_twice)
-_call_references = _through(_references)
 _call_candidates = _through(_candidates)
 _call_count_inside = _through(_count_inside)
 _call_fill = _through(_fill)
 _call_form = _through(_form)
 _call_row_bounds = _through(_row_bounds)
+_call_row_dominance = _through(_row_dominance)
 _call_in_row = _through(_in_row)
 _call_exps = _through(_exps)
 
@@ -982,7 +994,7 @@ def _sweep(taken, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h,
     phi_out = fields[3]
     mask = fields[4]
     log_space, want_moments, do_search, has_mask = flags
-    tile_at, refs_at, cands_at, inside_at, fill_at, form_at, bounds_at, row_at, exps_at = leaves
+    tile_at, cands_at, inside_at, fill_at, form_at, bounds_at, dom_at, row_at, exps_at = leaves
     n_agents = pos.shape[0]
     nx, ny, nz = ax.size, ay.size, az.size
     bx, by, bz = tile[0] * block[0], tile[1] * block[1], tile[2] * block[2]
@@ -1006,10 +1018,10 @@ def _sweep(taken, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h,
     row_qx = np.empty(tile_rows)
     row_qy = np.empty(tile_rows)
     row_upper = np.empty((n_agents, tile_rows))
+    row_fixed = np.empty((n_agents, 3, tile_rows))
     row_lower = np.empty(tile_rows)
     row_best = np.empty(tile_rows)
-    scores = np.empty((n_agents, 5))
-    # Blocks, tiles and rows are narrowed by dominance (_candidates, _dominated)
+    # Blocks, tiles and rows are narrowed by dominance (_candidates, _row_dominance)
     # where the ranking compares log f or -r^2, not where it compares f itself: exp
     # may round distinct scores to one.
     narrowable = log_space
@@ -1022,11 +1034,10 @@ def _sweep(taken, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h,
     box = np.empty(6)
     n_row = tile[2]
     # A block with more than dense[1] candidates has tiles of dense[0] cells along the
-    # rows, if that is shorter: with many agents shorter rows have fewer candidates
-    # each, and are not narrowed by dominance (_NARROW_MIN_ROW), which costs more than
-    # it saves there (1000 Gaussian agents on 1024² cells, one thread: 13.7 -> 12.8
-    # ms); with few, longer rows have fewer ends (32 Quadratic agents 3.0 -> 3.4 ms
-    # with short rows everywhere).
+    # rows, if that is shorter: their rows' narrowing tests every pair of a tile's
+    # candidates (_row_dominance), fewer on a shorter tile (20000 agents on 1024²
+    # cells, one thread: 230 -> 186 ms); with fewer agents, longer rows have fewer
+    # ends (1000 Quadratic agents 9.37 -> 8.71 ms with DENSE_CANDIDATES 100, not 16).
     dense_row = min(dense[0], n_row)
     n_tz = (bz + dense_row - 1) // dense_row  # tiles along the rows of a block, at most
     # Rows of a block: segments of its rows, one per tile along the contiguous axis.
@@ -1136,6 +1147,7 @@ def _sweep(taken, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h,
         # of a first run for code that never runs.
         n_seg = np.int64(0)
         used = np.int64(0)
+        split = False  # whether some row's candidate has split factors
         need = np.int64(0)  # the candidates a tile needed room for, where they had none
         for x0 in range(bx0, bx1, tile[0]):
             x1 = min(x0 + tile[0], bx1)
@@ -1170,7 +1182,6 @@ def _sweep(taken, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h,
                         _call_fill(fill_at, fields, do_search, unreached, x0, x1, y0, y1, z0, z1)
                         continue
                     zt = (z0 - bz0) // tz  # the tile's column in its block's erow
-                    narrow_rows = narrowable and z1 - z0 >= _NARROW_MIN_ROW
                     for m in range(nt):
                         j = tidx[m]
                         px, py, pz = pos[j, 0], pos[j, 1], pos[j, 2]
@@ -1211,6 +1222,16 @@ def _sweep(taken, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h,
                             bounds_at, tidx, nt, n_rows, row_qx, row_qy, zn2, zf2, team_form,
                             linear, row_upper, row_lower, row_best,
                         )  # fmt: skip
+                        if narrowable:
+                            # The bounds compare one agent's score at a row's nearest
+                            # point with another's at its farthest, which keeps agents
+                            # that win no cell (1000 agents: 3.8 a row of 32 cells, where
+                            # 2.2 win one): drop those another beats on the whole row
+                            # (2.4 left).
+                            _call_row_dominance(
+                                dom_at, tidx, nt, n_rows, row_qx, row_qy, az[z0], az[z1 - 1],
+                                team_form, row_upper, row_fixed,
+                            )  # fmt: skip
                     for ix in range(x0, x1):
                         for iy in range(y0, y1):
                             rt = (ix - x0) * (y1 - y0) + iy - y0  # the row in its column
@@ -1223,38 +1244,6 @@ def _sweep(taken, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h,
                                     if u != _NEG_INF and u >= best_lb:
                                         ridx[nr] = tidx[m]
                                         nr += 1
-                                if nr > 1 and narrow_rows:
-                                    # The bounds above compare one agent's value at the
-                                    # row's nearest point with another's at its farthest,
-                                    # which keeps many agents that win no cell: drop those
-                                    # that a reference beats on the whole row. Written out
-                                    # here, not in a helper that takes arrays: see _tile.
-                                    for m in range(nr):
-                                        j = ridx[m]
-                                        ex = ax[ix] - team_form[0, j]
-                                        ey = ay[iy] - team_form[1, j]
-                                        # The score's a and b as the team's form has them.
-                                        scores[m, 0] = team_form[3, j]
-                                        scores[m, 1] = team_form[4, j]
-                                        scores[m, 2] = ex * ex + ey * ey
-                                        scores[m, 3] = team_form[2, j]
-                                        scores[m, 4] = team_form[5, j]
-                                    lo, hi = az[z0], az[z1 - 1]
-                                    r0, r1, r2 = _call_references(refs_at, scores, nr, lo, hi)
-                                    keep = 0
-                                    for m in range(nr):
-                                        beaten = False
-                                        for k in (r0, r1, r2):
-                                            if k >= 0 and m != r0 and m != r1 and m != r2:
-                                                beaten |= _dominated(
-                                                    scores[m, 0], scores[m, 1], scores[m, 2],
-                                                    scores[m, 3], scores[k, 0], scores[k, 1],
-                                                    scores[k, 2], scores[k, 3], lo, hi,
-                                                )  # fmt: skip
-                                        # In place: entry m is read before it is written.
-                                        ridx[keep] = ridx[m]
-                                        keep += not beaten
-                                    nr = keep
                             else:
                                 nr = nt
                                 ridx[0] = tidx[0]
@@ -1296,6 +1285,7 @@ def _sweep(taken, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h,
                                 c_base[used] = bs
                                 # Its exponent: exp is taken below, for all at once.
                                 c_eb[used] = pa[j] - pb[j] * bs if mode[j] == _SPLIT else 0.0
+                                split |= mode[j] == _SPLIT
                                 used += 1
                 if need > 0:
                     break
@@ -1313,8 +1303,9 @@ def _sweep(taken, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h,
             b -= 1
             continue
         # The split factors of the rows' candidates (1 for other modes, never read), in
-        # one loop that vectorizes.
-        _call_exps(exps_at, c_eb, used)
+        # one loop that vectorizes; none for quadratic sensors (2 % of a Lloyd step).
+        if split:
+            _call_exps(exps_at, c_eb, used)
         # The last argument by keyword: Python passes more than 30 arguments as one
         # tuple, whose references numba counts, and a keyword makes numba's bytecode
         # rewrite turn the call back into a plain one.
@@ -1560,12 +1551,12 @@ def _leaf_types() -> list[tuple[Any, tuple[types.Type, ...], types.Type]]:
     box = (i8, i8, i8, i8, i8, i8)
     return [
         (_tile_twice, tile, f8),
-        (_references, (af2, i8, f8, f8), types.UniTuple(i8, 3)),
         (_candidates, (i8, ai, af2, af, b1, b1, ai, af, af), i8),
         (_count_inside, (mask, *box), i8),
         (_fill, (fields, b1, i8, *box), types.none),
         (_form, (ai, i8, af2, ai, af, af, af, b1, af2), types.none),
         (_row_bounds, (ai, i8, i8, af, af, af, af, af2, b1, af2, af, af), types.none),
+        (_row_dominance, (ai, i8, i8, af, af, f8, f8, af2, af2, arr(f8, 3)), types.none),
         (_in_row, (af, i8, read, i8, i8, f8, f8), types.none),
         (_exps, (af, i8), types.none),
     ]

@@ -11,8 +11,9 @@ TILE_2D: tuple[int, int] = (32, 32)
 TILE_3D: tuple[int, int, int] = (8, 8, 16)
 
 #: A block with more candidates than this (agents that may win one of its cells) has
-#: tiles of DENSE_ROW cells along the grid's rows instead, where that is shorter.
-DENSE_CANDIDATES: int = 16
+#: tiles of DENSE_ROW cells along the grid's rows instead, where that is shorter: a
+#: tile then has fewer candidates, whose pairs its rows' narrowing tests.
+DENSE_CANDIDATES: int = 100
 DENSE_ROW: int = 16
 
 #: Tiles per block (the kernel's first level of pruning), for 2-D and 3-D grids.
