@@ -262,6 +262,11 @@ _DOMINANCE_MARGIN = 1e-12
 # on a grid of 1e-160 cells) rounding is absolute, up to 2^-1075 an operation, and the
 # relative margin underflows to zero.
 _DOMINANCE_FLOOR = 1e-300
+# Tiles with more candidates than this keep their rows' candidates without testing
+# their pairs (_row_dominance), whose cost grows with the square of their number:
+# 2000 agents on a ring, a 64² grid, took 183 ms with every tile's pairs, 7.8 before
+# rows were narrowed this way.
+_ROW_PAIRS_MAX = 16
 
 
 # numpy's error model (_inner's) matters here and in _candidates: a division that
@@ -1018,7 +1023,7 @@ def _sweep(taken, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h,
     row_qx = np.empty(tile_rows)
     row_qy = np.empty(tile_rows)
     row_upper = np.empty((n_agents, tile_rows))
-    row_fixed = np.empty((n_agents, 3, tile_rows))
+    row_fixed = np.empty((min(n_agents, _ROW_PAIRS_MAX), 3, tile_rows))
     row_lower = np.empty(tile_rows)
     row_best = np.empty(tile_rows)
     # Blocks, tiles and rows are narrowed by dominance (_candidates, _row_dominance)
@@ -1222,7 +1227,7 @@ def _sweep(taken, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h,
                             bounds_at, tidx, nt, n_rows, row_qx, row_qy, zn2, zf2, team_form,
                             linear, row_upper, row_lower, row_best,
                         )  # fmt: skip
-                        if narrowable:
+                        if narrowable and nt <= _ROW_PAIRS_MAX:
                             # The bounds compare one agent's score at a row's nearest
                             # point with another's at its farthest, which keeps agents
                             # that win no cell (1000 agents: 3.8 a row of 32 cells, where
