@@ -44,6 +44,128 @@ def test_dominance_in_the_subnormal_range_is_checked_with_the_kernel_arithmetic(
         assert np.all(sj < sk), f"j drops out yet reaches k at cells {np.flatnonzero(sj >= sk)}"
 
 
+@settings(max_examples=600, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    n=st.integers(2, 8),
+    exponent=st.sampled_from([-160, -150, -100, -20, 0, 20, 50, 100]),
+    offset=st.sampled_from([0.0, 1.0, 1e3, 1e8, 1e13]),
+    n_cells=st.sampled_from([1, 2, 3, 16, 32]),
+    n_rows=st.integers(1, 8),
+    family=st.sampled_from(["gaussian", "quadratic"]),
+    ndim=st.sampled_from([2, 3]),
+    layout=st.sampled_from(["random", "mirrored along the row", "mirrored across it"]),
+)
+def test_row_dominance_holds_with_the_kernel_arithmetic_at_extreme_scales(
+    seed, n, exponent, offset, n_cells, n_rows, family, ndim, layout
+):
+    """Wherever _row_dominance drops an agent from a row, another agent scores strictly
+    higher at every cell of the row that the dropped one reaches, each score computed as
+    the kernel does (``a - b (base + d d)``, ``base`` the row's fixed axes first):
+    squared distances from subnormal to 1e200, rows of 1 to 32 cells far from the
+    origin, agents on cell centres, pairs mirrored about a cell centre along the row or
+    about the row across it (then nudged by a few ulps: near-ties whose difference is
+    far below the fixed distance), equal or one-ulp-apart sensors, ranges that end
+    inside the row."""
+    from gvsearch.core._sensors import KIND_GAUSSIAN, KIND_QUADRATIC
+
+    rng = np.random.default_rng(seed)
+    s = 10.0**exponent
+    h = rng.uniform(0.05, 0.5) * s
+    az = (offset + rng.uniform(-5, 5)) * s + (np.arange(n_cells) + 0.5) * h
+    lo, hi = float(az[0]), float(az[-1])
+    qx = (offset + rng.uniform(-5, 5, n_rows)) * s
+    qy = (offset + rng.uniform(-5, 5, n_rows)) * s
+    span = max(hi - lo, h)
+    pos = np.empty((n, 3))
+    on_cells = rng.random() < 0.5
+    for k, base in enumerate([qx, qy, az]):
+        step = span if k == 2 else s
+        if on_cells:
+            pos[:, k] = rng.choice(base, n) + rng.integers(-2, 3, n) * step
+        else:
+            pos[:, k] = base[0] + rng.uniform(-3, 3, n) * step
+    for i in range(0, n - 1, 2):
+        if layout == "mirrored along the row":
+            pos[i + 1] = pos[i]
+            pos[i + 1, 2] = 2 * rng.choice(az) - pos[i, 2]
+        elif layout == "mirrored across it":
+            away = float(rng.choice([1.0, 30.0, 1e3, 1e5])) * s * rng.uniform(0.5, 1.5)
+            pos[i, 1] = qy[0] + away
+            pos[i + 1] = pos[i]
+            pos[i + 1, 0] = 2 * qx[0] - pos[i, 0]
+            pos[i + 1, 1] = 2 * qy[0] - pos[i, 1]
+            pos[i + 1, 1] += int(rng.integers(-3, 4)) * np.spacing(pos[i + 1, 1])
+            pos[i + 1, 2] += int(rng.integers(-2, 3)) * np.spacing(pos[i, 2])
+    if ndim == 2:  # the kernel's padded axis
+        qx[:] = pos[:, 0] = 0.0
+    kind = np.full(n, KIND_QUADRATIC if family == "quadratic" else KIND_GAUSSIAN)
+    ks = np.array([0.5, 0.8, 1 - 1e-15, 1e-300, 1 - 2.0**-52])
+    pa = np.log(rng.choice(ks, n)) if rng.random() < 0.5 else np.full(n, np.log(rng.choice(ks)))
+    alpha = rng.uniform(0.1, 10.0) / (s * s) * (1.0 + rng.choice([0.0, 2.0**-52, 1e-12, 1.0], n))
+    alpha = np.minimum(alpha, 1e100)  # GaussianSensor's largest alpha
+    pb = alpha if rng.random() < 0.5 else np.full(n, alpha[0])
+    if family == "quadratic":
+        pa[:], pb[:] = 0.0, 1.0
+    r2max = np.full(n, np.inf)
+    if rng.random() < 0.4:
+        r2max = (rng.uniform(0.5, 20.0, n) * s) ** 2
+        r2max[rng.random(n) < 0.3] = np.inf
+    with np.errstate(all="ignore"):
+        dropped = _row_narrowing()(pos, kind, pa, pb, r2max, qx, qy, lo, hi)
+        ex = qx[None, :] - pos[:, 0, None]
+        ey = qy[None, :] - pos[:, 1, None]
+        d = az[None, None, :] - pos[:, 2, None, None]
+        r2 = (ex * ex + ey * ey)[:, :, None] + d * d
+        a, b = pa[:, None, None], pb[:, None, None]
+        score = -r2 if family == "quadratic" else a - b * r2
+        score = np.where(r2 <= r2max[:, None, None], score, -np.inf)
+    for m, t in zip(*np.nonzero(dropped)):
+        others = np.delete(score[:, t], m, axis=0).max(axis=0)
+        beaten = (others > score[m, t]) | (score[m, t] == -np.inf)
+        where = np.flatnonzero(~beaten)[:3]
+        assert np.all(beaten), f"agent {m} dropped from row {t}, not beaten at {where}"
+
+
+def test_a_tie_a_fixed_distance_ulp_apart_keeps_the_lower_index():
+    """Rows of one cell: agents 0 and 1 on either side of the cell column x = 1024.5,
+    their squared distances along x one ulp apart (r0 = r1 + u, r1 of odd mantissa in
+    [2^19, 2^20)), both 2^-17 = sqrt(u / 2) off the row's cell: r + d * d rounds both
+    to r0 (ties to even), so cell 1024 ties and goes to agent 0. The margin must scale
+    with the fixed distance (b r), not only with the row's extent: s_0 - s_1 = -u there."""
+    import gvsearch as gv
+
+    grid = gv.Grid([0.0, 32.0], [2048.0, 33.0], (2048, 1))
+    z = 32.5 + 2.0**-17
+    pos = np.array([[2004.8218874814672, z], [44.178112518532885, z]])
+    r0, r1 = (1024.5 - pos[:, 0]) ** 2
+    assert r0 == r1 + np.spacing(r1) and r0 + 2.0**-34 == r1 + 2.0**-34  # the case
+    team = [gv.QuadraticSensor()] * 2
+    a = gv.partition(grid, pos, team, backend="numba").labels
+    b = gv.partition(grid, pos, team, backend="numpy").labels
+    assert b[1024, 0] == 0
+    assert np.array_equal(a, b)
+
+
+def test_a_tie_inside_a_row_whose_ends_are_ulps_apart_keeps_the_lower_index():
+    """Two quadratic agents on one row, two ulps apart along it: agent 1 is nearer at
+    both ends of the tile's row by an ulp or so of d^2, and d * d rounds the two alike at
+    cell 11, which goes to agent 0. The margin must scale with the row's extent (the
+    in-row terms b (z - c)^2), not only with the fixed distance, which is 0 here."""
+    import gvsearch as gv
+
+    grid = gv.Grid([0.0, 0.0], [4.0, 3.2], (4, 32))
+    x = grid.axes[0][1]
+    pos = np.array([[x, 3.1546115534966246], [x, 3.154611553496624]])
+    d = grid.axes[1][11] - pos[:, 1]
+    assert d[0] * d[0] == d[1] * d[1]  # the case
+    team = [gv.QuadraticSensor()] * 2
+    a = gv.partition(grid, pos, team, backend="numba").labels
+    b = gv.partition(grid, pos, team, backend="numpy").labels
+    assert b[1, 11] == 0
+    assert np.array_equal(a, b)
+
+
 def test_quadratic_ties_of_subnormal_scores_go_to_the_lowest_index():
     """Two quadratic sensors on a row of subnormal squared distances: agent 0 ties
     agent 1 on many cells of the first tile (d * d rounds to the same subnormal), and

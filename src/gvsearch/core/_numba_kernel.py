@@ -3,7 +3,8 @@
 One fused, tiled sweep over the grid computes, for every cell, the winning agent and
 its node function value, and for every agent the sums its generalized centroid needs,
 with per-chunk partial sums (no race, no (n_cells x n_agents) array: memory beyond the
-outputs is O(n_agents x chunks)).
+outputs is O(n_agents x chunks) for the sums and, per thread, O(n_agents) times a
+tile's rows and a block's length for scratch).
 The numpy reference in ``_reference.py`` computes the same quantities one agent at a
 time; the test suite holds the two to identical labels.
 
@@ -61,7 +62,6 @@ from ._sensors import KIND_GAUSSIAN, KIND_QUADRATIC
 from ._team import OUTSIDE, UNREACHED
 
 _NEG_INF = -math.inf
-_INF = math.inf
 # Below this log f the value is exp(log f) itself, not the product of its two split
 # factors (see _node): e^-700 is far above the smallest normal double (about e^-708),
 # so both factors stay normal above it.
@@ -264,9 +264,10 @@ _DOMINANCE_MARGIN = 1e-12
 _DOMINANCE_FLOOR = 1e-300
 # Tiles with more candidates than this keep their rows' candidates without testing
 # their pairs (_row_dominance), whose cost grows with the square of their number:
-# 2000 agents on a ring, a 64² grid, took 183 ms with every tile's pairs, 7.8 before
-# rows were narrowed this way.
-_ROW_PAIRS_MAX = 16
+# 2000 agents on a ring, a 64² grid, took 183 ms with every tile's pairs, 8 ms with
+# those of tiles up to 16 candidates (7.8 ms before rows were narrowed this way). 12
+# is a little faster than 16 for 1000 agents on 1024² cells, 8 5 % slower.
+_ROW_PAIRS_MAX = 12
 
 
 # numpy's error model (_inner's) matters here and in _candidates: a division that
@@ -460,12 +461,12 @@ def _row_bounds(ids, n, n_rows, qx, qy, zn2, zf2, form, linear, upper, lower, be
 @_inner(pipeline_class=_NoAlias)
 def _row_dominance(ids, n, n_rows, qx, qy, lo, hi, form, upper, fixed):
     """Drop candidate ``m`` from row ``t`` of a tile (``upper[m, t] = -inf``, which the
-    row's bound test then rejects) where another candidate ``k`` reaches the whole row
+    row's bound test then rejects) where another candidate ``o`` reaches the whole row
     and beats it there by a margin: ``m`` then wins none of the row's cells.
 
     On a row ``r_m`` away from agent m along the fixed axes, its score at ``z`` is
     ``s_m(z) = a_m - b_m (r_m + (z - c_m)^2)`` (``a = 0, b = 1`` for a quadratic
-    sensor), so ``s_m - s_k`` is the constant ``(a_m - b_m r_m) - (a_k - b_k r_k)``
+    sensor), so ``s_m - s_o`` is the constant ``(a_m - b_m r_m) - (a_o - b_o r_o)``
     plus a quadratic in z, bounded on ``[lo, hi]`` by :func:`_axis_upper`, and m is
     dropped where that bound stays below zero by :func:`_beaten`'s margin. Every pair
     of candidates, all rows of the tile at once: the rows share the pair's in-row
@@ -1307,8 +1308,8 @@ def _sweep(taken, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h,
             c_eb = np.empty(cap)
             b -= 1
             continue
-        # The split factors of the rows' candidates (1 for other modes, never read), in
-        # one loop that vectorizes; none for quadratic sensors (2 % of a Lloyd step).
+        # The split factors of the rows' candidates (never read for other modes), in one
+        # loop that vectorizes; none for quadratic sensors (2 % of a Lloyd step).
         if split:
             _call_exps(exps_at, c_eb, used)
         # The last argument by keyword: Python passes more than 30 arguments as one
