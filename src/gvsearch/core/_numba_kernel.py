@@ -688,21 +688,22 @@ def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, qx, qy, az, bz0, c_age
         if (
             nr == 3
             and not has_mask
-            and c_mode[first] == c_mode[first + 1]
-            and c_mode[first] == c_mode[first + 2]
-            and (c_mode[first] == _SPLIT or (c_mode[first] == _QUADRATIC and not do_search))
+            and not do_search
+            and c_mode[first] == _QUADRATIC
+            and c_mode[first + 1] == _QUADRATIC
+            and c_mode[first + 2] == _QUADRATIC
         ):
-            # Three candidates in one mode, as the two below: in one loop, where the
-            # general path makes seven passes over the row (a third of the rows of
-            # 1000 agents on 1024² cells have three).
-            split = c_mode[first] == _SPLIT
+            # Three quadratic candidates without search or mask (standard Voronoi, a
+            # third of the rows of a Lloyd step of 1000 centres): as the two below, in
+            # one loop, where the general path makes seven passes over the row. Only a
+            # strictly better score replaces the best, so ties go to the lowest index.
+            # Not for Gaussian sensors too, as the two below are: with their split
+            # factors selected in, the loop made the Lloyd step 4-5 % slower, for 1-4 %
+            # less time with 1000 Gaussian agents.
             j0, j1, j2 = c_agent[first], c_agent[first + 1], c_agent[first + 2]
-            cz0, bs0, e0, rm0 = pos[j0, 2], c_base[first], c_eb[first], r2max[j0]
-            cz1, bs1, e1, rm1 = pos[j1, 2], c_base[first + 1], c_eb[first + 1], r2max[j1]
-            cz2, bs2, e2, rm2 = pos[j2, 2], c_base[first + 2], c_eb[first + 2], r2max[j2]
-            am0, bm0 = (pa[j0], pb[j0]) if split else (0.0, 1.0)
-            am1, bm1 = (pa[j1], pb[j1]) if split else (0.0, 1.0)
-            am2, bm2 = (pa[j2], pb[j2]) if split else (0.0, 1.0)
+            cz0, bs0, rm0 = pos[j0, 2], c_base[first], r2max[j0]
+            cz1, bs1, rm1 = pos[j1, 2], c_base[first + 1], r2max[j1]
+            cz2, bs2, rm2 = pos[j2, 2], c_base[first + 2], r2max[j2]
             t0 = t1 = t2 = u0 = u1 = u2 = h0 = h1 = h2 = 0.0  # weights, moments, shares
             for i in range(n):
                 k = np.uint64(i)
@@ -710,24 +711,21 @@ def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, qx, qy, az, bz0, c_age
                 d0, r20, reached0 = _cell(z, cz0, bs0, rm0)
                 d1, r21, reached1 = _cell(z, cz1, bs1, rm1)
                 d2, r22, reached2 = _cell(z, cz2, bs2, rm2)
-                sc0 = am0 - bm0 * r20 if reached0 else _NEG_INF
-                sc1 = am1 - bm1 * r21 if reached1 else _NEG_INF
-                sc2 = am2 - bm2 * r22 if reached2 else _NEG_INF
+                sc0 = -r20 if reached0 else _NEG_INF
+                sc1 = -r21 if reached1 else _NEG_INF
+                sc2 = -r22 if reached2 else _NEG_INF
                 one = sc1 > sc0  # so where the first is not reached and it is
                 two = sc2 > (sc1 if one else sc0)
                 own1 = one & ~two
                 own0 = reached0 & ~one & ~two
-                f0 = e0 * erow[j0, ez + k] if split else -r20
-                f1 = e1 * erow[j1, ez + k] if split else -r21
-                f2 = e2 * erow[j2, ez + k] if split else -r22
-                f = f2 if two else (f1 if own1 else (f0 if own0 else 0.0))
+                f = sc2 if two else (sc1 if own1 else (sc0 if own0 else 0.0))
                 labels[lo + k] = _label(j2 if two else (j1 if one else j0), own0 | one | two, True)
                 value[lo + k] = f
-                rem, phi_out[oo + k], rho = _searched(phi[po + k], f, do_search)
-                v = rho * f if split else rho
-                v0 = v if own0 else 0.0
-                v1 = v if own1 else 0.0
-                v2 = v if two else 0.0
+                rho = phi[po + k]
+                rem = rho * f
+                v0 = rho if own0 else 0.0
+                v1 = rho if own1 else 0.0
+                v2 = rho if two else 0.0
                 t0 += v0
                 t1 += v1
                 t2 += v2
@@ -743,11 +741,10 @@ def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, qx, qy, az, bz0, c_age
                     j = j0 if q == 0 else (j1 if q == 1 else j2)
                     a0 = t0 if q == 0 else (t1 if q == 1 else t2)
                     by_agent[j] += h0 if q == 0 else (h1 if q == 1 else h2)
-                    g = pb[j] if kind[j] == KIND_GAUSSIAN else 1.0
-                    s0[j] += g * a0
-                    s1[j, 0] += g * a0 * (qx[r] - pos[j, 0])
-                    s1[j, 1] += g * a0 * (qy[r] - pos[j, 1])
-                    s1[j, 2] += g * (u0 if q == 0 else (u1 if q == 1 else u2))
+                    s0[j] += a0
+                    s1[j, 0] += a0 * (qx[r] - pos[j, 0])
+                    s1[j, 1] += a0 * (qy[r] - pos[j, 1])
+                    s1[j, 2] += u0 if q == 0 else (u1 if q == 1 else u2)
             continue
         if (
             nr == 2
