@@ -485,8 +485,10 @@ team = [gv.GaussianSensor(0.8, 1.0), gv.QuadraticSensor()]
 gv.voronoi_pass(grid, [[1.0, 1.0], [3.0, 2.0]], team, grid.uniform())
 p = backend._apart_process
 print("none" if p is None else p.wait(timeout=120))
-print(" ".join(leaf.py_func.__name__ for leaf, _, _ in kernel._leaf_types()))
+here = kernel._COMPILED_HERE
+print(" ".join(leaf.py_func.__name__ for leaf, _, _ in kernel._leaf_types() if leaf not in here))
 print(" ".join(compiled))
+print(" ".join(leaf.py_func.__name__ for leaf in here))
 """
 
 
@@ -496,10 +498,11 @@ print(" ".join(compiled))
 )
 def test_leaves_compiled_apart_serve_the_sweep(tmp_path):
     """On an empty numba cache the first pass (here, :func:`compile_for_workers`'s)
-    starts a second process that compiles the sweep's leaves, compiles the sweep
-    meanwhile, waits for the leaves and loads them from the cache instead of compiling
-    them, for the types of every pass (one more compiles nothing); on the cache they
-    leave, no process starts and nothing is compiled."""
+    starts a second process that compiles the sweep's leaves, compiles the sweep and a
+    few leaves of its own (``_COMPILED_HERE``) meanwhile, waits for the others and
+    loads them from the cache instead of compiling them, for the types of every pass
+    (one more compiles nothing); on the cache they leave, no process starts and nothing
+    is compiled."""
     env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
 
     def first_pass():
@@ -510,14 +513,15 @@ def test_leaves_compiled_apart_serve_the_sweep(tmp_path):
             text=True,
             check=True,
         )
-        status, leaves, compiled = (out.stdout.splitlines() + [""])[:3]
-        return status, set(leaves.split()) | {"_tile"}, compiled.split()
+        status, leaves, compiled, here = (out.stdout.splitlines() + ["", ""])[:4]
+        return status, set(leaves.split()) | {"_tile"}, compiled.split(), here.split()
 
-    status, leaves, compiled = first_pass()
+    status, leaves, compiled, here = first_pass()
     assert status == "0", "no second process, or it failed"
     assert compiled.count("_sweep") == 1
     assert not leaves & set(compiled), f"compiled here: {sorted(leaves & set(compiled))}"
-    status, _, compiled = first_pass()
+    assert here and set(here) <= set(compiled), "the leaves of this process's own"
+    status, _, compiled, _ = first_pass()
     assert status == "none", "a process started on a warm cache"
     assert compiled == []
 

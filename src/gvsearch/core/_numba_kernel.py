@@ -1635,11 +1635,19 @@ def _finish_types() -> tuple[types.Type, ...]:
     return (af2, _array_type(types.float64, 3), af, af2, af2, types.float64, af)
 
 
+#: The leaves that the process of the pass compiles itself, after the sweep and before
+#: it waits for the others (:func:`_link`): the sweep and _finish compile in 5.4 s, the
+#: leaves in 7.8 s, of which these take 1.2 (a machine's first run 9.1 -> 7.7 s).
+_COMPILED_HERE = (_candidates, _count_inside, _fill)
+
+
 def compile_leaves() -> None:
-    """Compile the sweep's leaves into numba's cache: what a second process does while
-    the first compiles the sweep, on a machine's first run (``_numba_backend``)."""
+    """Compile the sweep's leaves into numba's cache, but those of
+    :data:`_COMPILED_HERE`: what a second process does while the first compiles the
+    sweep, on a machine's first run (``_numba_backend``)."""
     for leaf, args, _ in _leaf_types():
-        leaf.compile(args)
+        if leaf not in _COMPILED_HERE:
+            leaf.compile(args)
 
 
 def _nothing() -> None:
@@ -1658,9 +1666,10 @@ def _link(args: tuple) -> tuple[int, ...]:
     """The addresses of the leaves' compiled code, for the sweep's last argument.
 
     On the first pass of a process: the sweep compiled (or loaded) first, for the types
-    of ``args`` (its other arguments), and :func:`_finish`, then :data:`before_leaves`,
-    then each leaf compiled or loaded from numba's cache, where a second process may
-    have put it meanwhile. Idempotent, so that threads racing here get the same addresses.
+    of ``args`` (its other arguments), :func:`_finish` and the leaves of
+    :data:`_COMPILED_HERE`, then :data:`before_leaves`, then each other leaf compiled or
+    loaded from numba's cache, where a second process may have put it meanwhile.
+    Idempotent, so that threads racing here get the same addresses.
     """
     global _LEAVES
     leaves = _leaf_types()
@@ -1672,6 +1681,9 @@ def _link(args: tuple) -> tuple[int, ...]:
     # Python calls it after every sweep: compiled (or loaded) here, while a second
     # process may still compile the leaves (0.3 s of a machine's first run).
     _finish.compile(_finish_types())
+    for leaf, argtys, _ in leaves:
+        if leaf in _COMPILED_HERE:
+            leaf.compile(argtys)
     before_leaves()
     addresses = []
     for leaf, argtys, restype in leaves:
