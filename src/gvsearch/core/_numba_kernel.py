@@ -628,9 +628,9 @@ def _label(agent, own, inside):
 # the adapter never passes the density as the new density (Workspace.phi_out), and reads
 # a copy of a density or mask that shares memory with what the pass writes.
 @_inner(fastmath={"reassoc"}, pipeline_class=_NoAlias)
-def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, qx, qy, az, bz0, c_agent, c_mode,
-          c_base, c_eb, pos, kind, pa, pb, r2max, erow, phi, labels, value, phi_out, mask,
-          want_moments, do_search, has_mask, best, slot, fval, w, fe, s0, s1,
+def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, checked, qx, qy, az, bz0,
+          c_agent, c_mode, c_base, c_eb, pos, kind, pa, pb, r2max, erow, phi, labels, value,
+          phi_out, mask, want_moments, do_search, has_mask, best, slot, fval, w, fe, s0, s1,
           by_agent):  # fmt: skip
     """Label the rows of one block from their candidates; adds each candidate's
     centroid sums into ``s0`` and ``s1`` and its sum of ``phi * f`` into ``by_agent``,
@@ -638,7 +638,9 @@ def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, qx, qy, az, bz0, c_age
 
     Row ``r < n_seg`` starts at ``seg_lo[r]`` in the flat grid arrays and holds
     ``seg_n[r]`` cells along the contiguous axis from ``seg_z0[r]``; its fixed
-    coordinates are ``qx[r]`` and ``qy[r]``. Its ``count[r]`` candidates are entries
+    coordinates are ``qx[r]`` and ``qy[r]``; ``checked[r]`` says whether its cells are
+    tested against the mask (its tile straddles the mask's edge: the cells of the
+    others are all inside). Its ``count[r]`` candidates are entries
     ``seg_first[r]`` on of the candidate arrays: agent, mode (see _node), squared
     distance along the fixed axes and split factor. ``erow[j, iz - bz0]`` is agent
     ``j``'s in-row split factor. The team's arrays follow, the flat grid arrays (phi,
@@ -669,6 +671,8 @@ def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, qx, qy, az, bz0, c_age
         ez = np.uint64(seg_z0[r] - bz0)
         n = seg_n[r]
         first = seg_first[r]
+        # Rows of tiles wholly inside the mask take the paths of a grid without one.
+        masked = has_mask and checked[r] != 0
         # A row without a density, a search or a mask reads and writes the stand-ins
         # of _sweep (offset 0), so that the loops never branch on them.
         po = lo if want_moments else zero
@@ -687,7 +691,7 @@ def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, qx, qy, az, bz0, c_age
         nr = count[r]
         if (
             nr == 3
-            and not has_mask
+            and not masked
             and not do_search
             and c_mode[first] == _QUADRATIC
             and c_mode[first + 1] == _QUADRATIC
@@ -748,7 +752,7 @@ def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, qx, qy, az, bz0, c_age
             continue
         if (
             nr == 2
-            and not has_mask
+            and not masked
             and c_mode[first] == c_mode[first + 1]
             and (c_mode[first] == _SPLIT or (c_mode[first] == _QUADRATIC and not do_search))
         ):
@@ -821,7 +825,7 @@ def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, qx, qy, az, bz0, c_age
                 a0 = 0.0
                 a1 = 0.0
                 row_removed = 0.0
-                if md == _QUADRATIC and not do_search and not has_mask:
+                if md == _QUADRATIC and not do_search and not masked:
                     # Standard Voronoi, the loop below without what it selects away:
                     # the split factors' and stand-ins' loads and stores, which a CPU
                     # with the grid in its cache pays for (32 Quadratic agents on Zen 3,
@@ -837,7 +841,7 @@ def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, qx, qy, az, bz0, c_age
                         v = rho if own else 0.0
                         a0 += v
                         a1 += v * d
-                elif md == _SPLIT and not has_mask:
+                elif md == _SPLIT and not masked:
                     # A Gaussian sensor in log space: the same without the exact values'
                     # loads and the quadratic case (the 100² search pass 72 -> 67 us).
                     for i in range(n):
@@ -953,14 +957,14 @@ def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, qx, qy, az, bz0, c_age
 # sweep linked _tile in. Here the second round runs where _tile is compiled, in the
 # second process on a machine's first run.
 @_inner(fastmath={"reassoc"}, pipeline_class=_NoAlias)
-def _tile_twice(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, qx, qy, az, bz0, c_agent,
+def _tile_twice(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, checked, qx, qy, az, bz0, c_agent,
                 c_mode, c_base, c_eb, pos, kind, pa, pb, r2max, erow, phi, labels, value,
                 phi_out, mask, want_moments, do_search, has_mask, best, slot, fval, w, fe,
                 s0, s1, by_agent):  # fmt: skip
     return _tile(
-        n_seg, seg_lo, seg_z0, seg_n, seg_first, count, qx, qy, az, bz0, c_agent, c_mode,
-        c_base, c_eb, pos, kind, pa, pb, r2max, erow, phi, labels, value, phi_out, mask,
-        want_moments, do_search, has_mask, best, slot, fval, w, fe, s0, s1,
+        n_seg, seg_lo, seg_z0, seg_n, seg_first, count, checked, qx, qy, az, bz0, c_agent,
+        c_mode, c_base, c_eb, pos, kind, pa, pb, r2max, erow, phi, labels, value, phi_out,
+        mask, want_moments, do_search, has_mask, best, slot, fval, w, fe, s0, s1,
         by_agent=by_agent,
     )  # fmt: skip
 
@@ -1116,6 +1120,8 @@ def _sweep(taken, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h,
     # The segment each row of a tile column (x0, y0) ended in so far, -1 for none.
     row_seg = np.empty(tile[0] * tile[1], dtype=np.int64)
     count = np.empty(max_seg, dtype=np.int64)
+    # Whether a segment's cells must be tested against the mask (a tile that straddles it).
+    checked = np.empty(max_seg, dtype=np.int64)
     qx = np.empty(max_seg)
     qy = np.empty(max_seg)
     # The rows' candidates, one after another (made larger when a block needs more).
@@ -1331,6 +1337,7 @@ def _sweep(taken, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h,
                                 # mode (so with the same distance along the fixed axes and
                                 # split factor): it grows, and _tile runs one loop less.
                                 seg_n[s] += z1 - z0
+                                checked[s] |= check_mask
                                 continue
                             row_seg[rt] = n_seg
                             seg_lo[n_seg] = start
@@ -1338,6 +1345,7 @@ def _sweep(taken, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h,
                             seg_n[n_seg] = z1 - z0
                             seg_first[n_seg] = used
                             count[n_seg] = nr
+                            checked[n_seg] = check_mask
                             qx[n_seg] = ax[ix]
                             qy[n_seg] = ay[iy]
                             n_seg += 1
@@ -1377,10 +1385,10 @@ def _sweep(taken, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h,
         # tuple, whose references numba counts, and a keyword makes numba's bytecode
         # rewrite turn the call back into a plain one.
         part_h[c] += _call_tile(
-            tile_at, n_seg, seg_lo, seg_z0, seg_n, seg_first, count, qx, qy, az, bz0, c_agent,
-            c_mode, c_base, c_eb, pos, kind, pa, pb, r2max, erow, phi1, labels1, value1, out1,
-            mask1, want_moments, do_search, has_mask, best, slot, fval, w, fe, part_s0[c],
-            part_s1[c], by_agent=part_ha[c],
+            tile_at, n_seg, seg_lo, seg_z0, seg_n, seg_first, count, checked, qx, qy, az, bz0,
+            c_agent, c_mode, c_base, c_eb, pos, kind, pa, pb, r2max, erow, phi1, labels1,
+            value1, out1, mask1, want_moments, do_search, has_mask, best, slot, fval, w, fe,
+            part_s0[c], part_s1[c], by_agent=part_ha[c],
         )  # fmt: skip
 
 
@@ -1606,7 +1614,7 @@ def _leaf_types() -> list[tuple[Any, tuple[types.Type, ...], types.Type]]:
     ai, af, af2 = arr(i8), arr(f8), arr(f8, 2)
     read = arr(f8, readonly=True)  # the axes and the density, read-only to the kernel
     tile = (
-        (i8, ai, ai, ai, ai, ai, af, af, read, i8, ai, ai, af, af)  # rows and candidates
+        (i8, ai, ai, ai, ai, ai, ai, af, af, read, i8, ai, ai, af, af)  # rows and candidates
         + (af2, ai, af, af, af, af2)  # team (pos, kind, pa, pb, r2max), erow
         + (read, arr(types.int32), af, af, arr(types.uint8, readonly=True))  # fields
         + (b1, b1, b1, af2, arr(i8, 2), af2, af, af, af, af2, af)  # flags, scratch, sums
