@@ -44,6 +44,25 @@ def test_dominance_in_the_subnormal_range_is_checked_with_the_kernel_arithmetic(
         assert np.all(sj < sk), f"j drops out yet reaches k at cells {np.flatnonzero(sj >= sk)}"
 
 
+def _extreme_sensors(rng, n, s, family):
+    """Kinds, log k, alpha and squared ranges of ``n`` sensors of one family at the
+    length scale ``s``: k near 1 and near 0, equal or one-ulp-apart alphas, ranges that
+    end inside the box or row, or none (a quadratic sensor's k and alpha are unused)."""
+    from gvsearch.core._sensors import KIND_GAUSSIAN, KIND_QUADRATIC
+
+    kind = np.full(n, KIND_QUADRATIC if family == "quadratic" else KIND_GAUSSIAN)
+    ks = np.array([0.5, 0.8, 1 - 1e-15, 1e-300, 1 - 2.0**-52])
+    pa = np.log(rng.choice(ks, n)) if rng.random() < 0.5 else np.log(rng.uniform(0.05, 0.95, n))
+    alpha = rng.uniform(0.1, 10.0) / (s * s) * (1.0 + rng.choice([0.0, 2.0**-52, 1e-12, 1.0], n))
+    alpha = np.minimum(alpha, 1e100)  # GaussianSensor's largest alpha
+    pb = alpha if rng.random() < 0.5 else np.full(n, alpha[0])
+    r2max = np.full(n, np.inf)
+    if rng.random() < 0.4:
+        r2max = (rng.uniform(0.5, 20.0, n) * s) ** 2
+        r2max[rng.random(n) < 0.3] = np.inf
+    return kind, pa, pb, r2max
+
+
 @settings(max_examples=600, deadline=None)
 @given(
     seed=st.integers(0, 2**32 - 1),
@@ -67,7 +86,6 @@ def test_row_dominance_holds_with_the_kernel_arithmetic_at_extreme_scales(
     about the row across it (then nudged by a few ulps: near-ties whose difference is
     far below the fixed distance), equal or one-ulp-apart sensors, ranges that end
     inside the row."""
-    from gvsearch.core._sensors import KIND_GAUSSIAN, KIND_QUADRATIC
 
     rng = np.random.default_rng(seed)
     s = 10.0**exponent
@@ -99,18 +117,7 @@ def test_row_dominance_holds_with_the_kernel_arithmetic_at_extreme_scales(
             pos[i + 1, 2] += int(rng.integers(-2, 3)) * np.spacing(pos[i, 2])
     if ndim == 2:  # the kernel's padded axis
         qx[:] = pos[:, 0] = 0.0
-    kind = np.full(n, KIND_QUADRATIC if family == "quadratic" else KIND_GAUSSIAN)
-    ks = np.array([0.5, 0.8, 1 - 1e-15, 1e-300, 1 - 2.0**-52])
-    pa = np.log(rng.choice(ks, n)) if rng.random() < 0.5 else np.full(n, np.log(rng.choice(ks)))
-    alpha = rng.uniform(0.1, 10.0) / (s * s) * (1.0 + rng.choice([0.0, 2.0**-52, 1e-12, 1.0], n))
-    alpha = np.minimum(alpha, 1e100)  # GaussianSensor's largest alpha
-    pb = alpha if rng.random() < 0.5 else np.full(n, alpha[0])
-    if family == "quadratic":
-        pa[:], pb[:] = 0.0, 1.0
-    r2max = np.full(n, np.inf)
-    if rng.random() < 0.4:
-        r2max = (rng.uniform(0.5, 20.0, n) * s) ** 2
-        r2max[rng.random(n) < 0.3] = np.inf
+    kind, pa, pb, r2max = _extreme_sensors(rng, n, s, family)
     with np.errstate(all="ignore"):
         dropped = _row_narrowing()(pos, kind, pa, pb, r2max, qx, qy, lo, hi)
         ex = qx[None, :] - pos[:, 0, None]
@@ -133,17 +140,19 @@ def test_a_tie_a_fixed_distance_ulp_apart_keeps_the_lower_index():
     [2^19, 2^20)), both 2^-17 = sqrt(u / 2) off the row's cell: r + d * d rounds both
     to r0 (ties to even), so cell 1024 ties and goes to agent 0. The margin must scale
     with the fixed distance (b r), not only with the row's extent: s_0 - s_1 = -u there."""
-    import gvsearch as gv
-
     grid = gv.Grid([0.0, 32.0], [2048.0, 33.0], (2048, 1))
     z = 32.5 + 2.0**-17
     pos = np.array([[2004.8218874814672, z], [44.178112518532885, z]])
     r0, r1 = (1024.5 - pos[:, 0]) ** 2
     assert r0 == r1 + np.spacing(r1) and r0 + 2.0**-34 == r1 + 2.0**-34  # the case
+    _assert_the_tie_goes_to_agent_0(grid, pos, (1024, 0))
+
+
+def _assert_the_tie_goes_to_agent_0(grid, pos, cell):
     team = [gv.QuadraticSensor()] * 2
     a = gv.partition(grid, pos, team, backend="numba").labels
     b = gv.partition(grid, pos, team, backend="numpy").labels
-    assert b[1024, 0] == 0
+    assert b[cell] == 0
     assert np.array_equal(a, b)
 
 
@@ -152,18 +161,12 @@ def test_a_tie_inside_a_row_whose_ends_are_ulps_apart_keeps_the_lower_index():
     both ends of the tile's row by an ulp or so of d^2, and d * d rounds the two alike at
     cell 11, which goes to agent 0. The margin must scale with the row's extent (the
     in-row terms b (z - c)^2), not only with the fixed distance, which is 0 here."""
-    import gvsearch as gv
-
     grid = gv.Grid([0.0, 0.0], [4.0, 3.2], (4, 32))
     x = grid.axes[0][1]
     pos = np.array([[x, 3.1546115534966246], [x, 3.154611553496624]])
     d = grid.axes[1][11] - pos[:, 1]
     assert d[0] * d[0] == d[1] * d[1]  # the case
-    team = [gv.QuadraticSensor()] * 2
-    a = gv.partition(grid, pos, team, backend="numba").labels
-    b = gv.partition(grid, pos, team, backend="numpy").labels
-    assert b[1, 11] == 0
-    assert np.array_equal(a, b)
+    _assert_the_tie_goes_to_agent_0(grid, pos, (1, 11))
 
 
 def test_quadratic_ties_of_subnormal_scores_go_to_the_lowest_index():
@@ -373,7 +376,6 @@ def test_box_dominance_holds_with_the_kernel_arithmetic_at_extreme_scales(
     d)``, ``base`` the row's fixed axes, in that order): scales from subnormal squared
     distances to 1e200, coordinates far from the origin, agents on cell centres and
     mirrored about them, k near 1 and near 0."""
-    from gvsearch.core._sensors import KIND_GAUSSIAN, KIND_QUADRATIC
 
     rng = np.random.default_rng(seed)
     s = 10.0**exponent
@@ -397,17 +399,7 @@ def test_box_dominance_holds_with_the_kernel_arithmetic_at_extreme_scales(
     if ndim == 2:  # the kernel's padded axis
         axes[0] = np.zeros(1)
         pos[:, 0] = 0.0
-    kind = np.full(n, KIND_QUADRATIC if family == "quadratic" else KIND_GAUSSIAN)
-    ks = np.array([0.5, 0.8, 1 - 1e-15, 1e-300, 1 - 2.0**-52])
-    pa = np.log(rng.choice(ks, n)) if rng.random() < 0.5 else np.log(rng.uniform(0.05, 0.95, n))
-    alpha = rng.uniform(0.1, 10.0) / (s * s) * (1.0 + rng.choice([0.0, 2.0**-52, 1e-12], n))
-    alpha = np.minimum(alpha, 1e100)  # GaussianSensor's largest alpha
-    pb = alpha if rng.random() < 0.5 else np.full(n, alpha[0])
-    if family == "quadratic":
-        pa[:], pb[:] = 0.0, 0.0
-    r2max = np.full(n, np.inf)
-    if rng.random() < 0.3:
-        r2max = (rng.uniform(0.5, 20.0, n) * s) ** 2
+    kind, pa, pb, r2max = _extreme_sensors(rng, n, s, family)
     box = np.array([axes[0][0], axes[0][-1], axes[1][0], axes[1][-1], axes[2][0], axes[2][-1]])
     idx = np.empty(n, dtype=np.int64)
     log_space = family == "gaussian"
