@@ -438,7 +438,6 @@ def _row_bounds(ids, n, n_rows, qx, qy, zn2, zf2, form, linear, upper, lower, be
         j = ids[m]
         px, py, a, b, r2 = form[0, j], form[1, j], form[3, j], form[4, j], form[5, j]
         zn, zf = zn2[m], zf2[m]
-        um = upper[m]
         for t in range(n_rows):
             k = np.uint64(t)  # unsigned: numba's negative-index wraparound does not vectorize
             ex = qx[k] - px
@@ -447,11 +446,13 @@ def _row_bounds(ids, n, n_rows, qx, qy, zn2, zf2, form, linear, upper, lower, be
             dmin2 = fixed + zn
             dmax2 = fixed + zf
             # A quadratic sensor's score -r^2 as 0 - 1 r^2 (see _candidates).
-            um[k] = a - b * dmin2 if dmin2 <= r2 else _NEG_INF
+            upper[m, k] = a - b * dmin2 if dmin2 <= r2 else _NEG_INF
             lower[k] = a - b * dmax2 if dmax2 <= r2 else _NEG_INF
         if linear and form[6, j] != 0.0:
+            # Indexed, not through a view upper[m]: a view counts a reference, and made
+            # numba count one to every array argument at each call (once per tile).
             for t in range(n_rows):
-                um[t] = _linear(um[t])
+                upper[m, t] = _linear(upper[m, t])
                 lower[t] = _linear(lower[t])
         for t in range(n_rows):
             k = np.uint64(t)
@@ -480,7 +481,6 @@ def _row_dominance(ids, n, n_rows, qx, qy, lo, hi, form, upper, fixed):
         px, py, a, b, reach = form[0, j], form[1, j], form[3, j], form[4, j], form[5, j]
         far = max(abs(lo - form[2, j]), abs(hi - form[2, j]))
         far2 = far * far
-        s, size, sd = fixed[m, 0], fixed[m, 1], fixed[m, 2]
         for t in range(n_rows):
             k = np.uint64(t)  # unsigned: numba's negative-index wraparound does not vectorize
             ex = qx[k] - px
@@ -489,29 +489,27 @@ def _row_dominance(ids, n, n_rows, qx, qy, lo, hi, form, upper, fixed):
             # The agent's constant and the magnitude of the terms it involves, which
             # the margin is relative to.
             own = a - b * r
-            s[k] = own
-            size[k] = abs(a) + b * r
+            fixed[m, 0, k] = own
+            fixed[m, 1, k] = abs(a) + b * r
             # As the one that beats: -inf where it does not reach the whole row, which
             # makes every test against it fail (the bound becomes +inf).
-            sd[k] = own if r + far2 <= reach else _NEG_INF
+            fixed[m, 2, k] = own if r + far2 <= reach else _NEG_INF
     for m in range(n):
         j = ids[m]
         bj, cj = form[4, j], form[2, j]
-        um = upper[m]
-        sm, tm = fixed[m, 0], fixed[m, 1]
         for o in range(n):
             if o == m:
                 continue
             i = ids[o]
             g, g_size = _axis_upper(bj, cj, form[4, i], form[2, i], lo, hi)
-            so, to = fixed[o, 2], fixed[o, 1]
             for t in range(n_rows):
                 k = np.uint64(t)
-                beaten = _beaten(g + (sm[k] - so[k]), g_size + tm[k] + to[k])
+                bound = g + (fixed[m, 0, k] - fixed[o, 2, k])
+                beaten = _beaten(bound, g_size + fixed[m, 1, k] + fixed[o, 1, k])
                 # A sum, not a selection: LLVM turns the store of a selection between
                 # -inf and the value it loaded into a masked store, slow on Zen. A score
                 # plus 0.0 is the same number (up to the sign of a zero).
-                um[k] = um[k] + (_NEG_INF if beaten else 0.0)
+                upper[m, k] = upper[m, k] + (_NEG_INF if beaten else 0.0)
 
 
 @_inner()
@@ -742,13 +740,17 @@ def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, checked, qx, qy, az, b
             removed += h0 + h1 + h2
             if want_moments:
                 for q in range(3):
+                    # Selected before the sums: a selection inside `a[i] += ...` made
+                    # numba count a reference to the array, atomically, at every row.
                     j = j0 if q == 0 else (j1 if q == 1 else j2)
                     a0 = t0 if q == 0 else (t1 if q == 1 else t2)
-                    by_agent[j] += h0 if q == 0 else (h1 if q == 1 else h2)
+                    a1 = u0 if q == 0 else (u1 if q == 1 else u2)
+                    share = h0 if q == 0 else (h1 if q == 1 else h2)
+                    by_agent[j] += share
                     s0[j] += a0
                     s1[j, 0] += a0 * (qx[r] - pos[j, 0])
                     s1[j, 1] += a0 * (qy[r] - pos[j, 1])
-                    s1[j, 2] += u0 if q == 0 else (u1 if q == 1 else u2)
+                    s1[j, 2] += a1
             continue
         if (
             nr == 2
@@ -800,14 +802,16 @@ def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, checked, qx, qy, az, b
             removed += h0 + h1
             if want_moments:
                 for q in range(2):
-                    j = j1 if q else j0
+                    j = j1 if q else j0  # selected before the sums: see above
                     a0 = t1 if q else t0
-                    by_agent[j] += h1 if q else h0
+                    a1 = u1 if q else u0
+                    share = h1 if q else h0
+                    by_agent[j] += share
                     g = pb[j] if kind[j] == KIND_GAUSSIAN else 1.0
                     s0[j] += g * a0
                     s1[j, 0] += g * a0 * (qx[r] - pos[j, 0])
                     s1[j, 1] += g * a0 * (qy[r] - pos[j, 1])
-                    s1[j, 2] += g * (u1 if q else u0)
+                    s1[j, 2] += g * a1
             continue
         for m in range(max(nr, 1)):
             j = c_agent[first + m]
