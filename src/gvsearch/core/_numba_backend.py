@@ -287,7 +287,8 @@ def numba_pass(
 
 
 def _mask_view(mask: NDArray, shape: tuple[int, ...]) -> NDArray[np.uint8]:
-    # A bool array is already 0/1 bytes: reading it as uint8 copies nothing.
+    # A bool array read as its bytes copies nothing; the kernel takes any byte other
+    # than 0 as inside, as numpy does (a bool view of other bytes holds others than 1).
     return _read_only(np.asarray(mask, dtype=np.bool_).view(np.uint8), shape)
 
 
@@ -340,7 +341,8 @@ _apart_moves = False
 def _compile_apart(kernel) -> None:
     """Where numba's cache does not hold the kernel yet, start a second process that
     compiles the sweep's leaves (``kernel.compile_leaves``) while this one compiles the
-    sweep, which then waits for it (``kernel.before_leaves``): numba's cache, safe for
+    sweep and a few small leaves (``kernel._COMPILED_HERE``), then waits for it
+    (``kernel.before_leaves``): numba's cache, safe for
     processes that write it at once, hands them over. Not in a process of a pool (a
     sweep's workers), which would start one each, nor where one core would run both."""
     global _apart_process, _apart_started
@@ -390,7 +392,7 @@ def _watch(process: subprocess.Popen, done: threading.Event) -> None:
 
 #: How long after the second process's start the first pass waits for its leaves at
 #: most, before it compiles those still missing itself (seconds): the process takes
-#: about 5.5 s on its own, and a stalled one costs a first run this wait on top of its
+#: about 6.6 s on its own, and a stalled one costs a first run this wait on top of its
 #: own compilation.
 _APART_WAIT = 30.0
 

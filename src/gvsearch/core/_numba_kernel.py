@@ -514,12 +514,14 @@ def _row_dominance(ids, n, n_rows, qx, qy, lo, hi, form, upper, fixed):
 
 @_inner()
 def _count_inside(mask, x0, x1, y0, y1, z0, z1):
-    """Number of cells of the box ``[x0, x1) x [y0, y1) x [z0, z1)`` inside the mask."""
+    """Number of cells of the box ``[x0, x1) x [y0, y1) x [z0, z1)`` inside the mask:
+    those of a byte other than 0, as numpy reads a bool array (one made by viewing
+    other bytes, a 0/255 image say, holds others than 1)."""
     n = 0
     for ix in range(x0, x1):
         for iy in range(y0, y1):
             for iz in range(z0, z1):
-                n += mask[ix, iy, iz]
+                n += mask[ix, iy, iz] != 0
     return n
 
 
@@ -637,8 +639,8 @@ def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, checked, qx, qy, az, b
     Row ``r < n_seg`` starts at ``seg_lo[r]`` in the flat grid arrays and holds
     ``seg_n[r]`` cells along the contiguous axis from ``seg_z0[r]``; its fixed
     coordinates are ``qx[r]`` and ``qy[r]``; ``checked[r]`` says whether its cells are
-    tested against the mask (its tile straddles the mask's edge: the cells of the
-    others are all inside). Its ``count[r]`` candidates are entries
+    tested against the mask (some tile it spans straddles the mask's edge: the cells of
+    the others are all inside). Its ``count[r]`` candidates are entries
     ``seg_first[r]`` on of the candidate arrays: agent, mode (see _node), squared
     distance along the fixed axes and split factor. ``erow[j, iz - bz0]`` is agent
     ``j``'s in-row split factor. The team's arrays follow, the flat grid arrays (phi,
@@ -695,10 +697,11 @@ def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, checked, qx, qy, az, b
             and c_mode[first + 1] == _QUADRATIC
             and c_mode[first + 2] == _QUADRATIC
         ):
-            # Three quadratic candidates without search or mask (standard Voronoi, a
-            # third of the rows of a Lloyd step of 1000 centres): as the two below, in
-            # one loop, where the general path makes seven passes over the row. Only a
-            # strictly better score replaces the best, so ties go to the lowest index.
+            # Three quadratic candidates, no search and no cells to test against the
+            # mask (standard Voronoi, a third of the rows of a Lloyd step of 1000
+            # centres): as the two below, in one loop, where the general path makes
+            # seven passes over the row. Only a strictly better score replaces the
+            # best, so ties go to the lowest index.
             # Not for Gaussian sensors too, as the two below are: with their split
             # factors selected in, the loop made the Lloyd step 4-5 % slower, for 1-4 %
             # less time with 1000 Gaussian agents.
@@ -759,11 +762,11 @@ def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, checked, qx, qy, az, b
             and (c_mode[first] == _SPLIT or (c_mode[first] == _QUADRATIC and not do_search))
         ):
             # Two candidates in one mode, both Gaussian in log space or both quadratic
-            # without search, and no mask: ranked, labelled, valued, searched and summed
-            # in one loop, where the general path below makes five passes over the row
-            # (two rankings, the labels, two sums). The same scores and values as
-            # _node, and _ranked's tie rule: the second candidate (the higher index)
-            # wins only where its score is strictly better.
+            # without search, no cells to test against the mask: ranked, labelled,
+            # valued, searched and summed in one loop, where the general path below
+            # makes five passes over the row (two rankings, the labels, two sums). The
+            # same scores and values as _node, and _ranked's tie rule: the second
+            # candidate (the higher index) wins only where its score is strictly better.
             split = c_mode[first] == _SPLIT
             j0 = c_agent[first]
             j1 = c_agent[first + 1]
@@ -981,8 +984,9 @@ def _through(leaf: Any) -> Any:
     links its code into the caller's module and optimizes it there once more. Through
     an address, the sweep's compilation needs only the leaves' types, so that on a
     machine's first run a second process compiles the leaves while this one compiles
-    the sweep (:func:`_link`; the demo's cold run 9.5 -> 7.6 s). A call with other types
-    than the declared ones would be undefined behaviour: it is a typing error.
+    the sweep and a few of them (:func:`_link`; the demo's cold run 9.5 -> 7.6 s). A
+    call with other types than the declared ones would be undefined behaviour: it is a
+    typing error.
 
     The tiles' rows are bounded once per tile (:func:`_row_bounds`), not once per row:
     a per-row function through an address made the 3-D pass 10 % slower on one thread.
@@ -1649,7 +1653,7 @@ def _finish_types() -> tuple[types.Type, ...]:
 
 #: The leaves that the process of the pass compiles itself, after the sweep and before
 #: it waits for the others (:func:`_link`): the sweep and _finish compile in 5.4 s, the
-#: leaves in 7.8 s, of which these take 1.2 (a machine's first run 9.1 -> 7.7 s).
+#: leaves in 7.8 s, of which these take 1.2 (the demo's cold run 9.1 -> 7.9-8.1 s).
 _COMPILED_HERE = (_candidates, _count_inside, _fill)
 
 
