@@ -1652,9 +1652,10 @@ def _finish_types() -> tuple[types.Type, ...]:
 
 
 #: The leaves that the process of the pass compiles itself, after the sweep and before
-#: it waits for the others (:func:`_link`): the sweep and _finish compile in 5.4 s, the
-#: leaves in 7.8 s, of which these take 1.2 (the demo's cold run 9.1 -> 7.9-8.1 s).
-_COMPILED_HERE = (_candidates, _count_inside, _fill)
+#: it waits for the others (:func:`_link`): the sweep and _finish compile in 5.6 s, the
+#: leaves in 7.2 s, of which these take 0.8 (the demo's cold run 9.1 -> 7.9-8.1 s with
+#: _fill too, which then made this process the slower by 0.4 s).
+_COMPILED_HERE = (_candidates, _count_inside)
 
 
 def compile_leaves() -> None:
