@@ -530,3 +530,43 @@ def test_a_workspace_keeps_views_of_a_few_arrays_only():
         for _ in range(3):  # a search's result handed back: the workspace's own buffers
             got = evaluate(dom, pos, team, got.phi, search=True, backend="numba", workspace=ws)
     assert 0 < len(ws.prepared["numba"][2].kept) <= 6
+
+
+@pytest.mark.parametrize("family", ["quadratic", "gaussian"])
+@pytest.mark.parametrize("layout", ["ring", "line"])
+def test_crowded_tiles_skip_the_pair_tests_alike(family, layout):
+    """Agents on a ring or along one edge (common deployments) crowd tiles with more
+    candidates than _row_dominance tests in pairs (_ROW_PAIRS_MAX): those tiles' rows
+    keep the candidates of their bounds, and every pass still equals the reference's."""
+    from gvsearch.core import _numba_kernel as kernel
+    from gvsearch.core._sensors import KIND_GAUSSIAN, KIND_QUADRATIC
+
+    grid = gv.Grid([-1.0, -1.0], [1.0, 1.0], (64, 64))
+    n = 400
+    if layout == "ring":
+        t = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
+        pos = np.unique(np.clip(np.column_stack([np.cos(t), np.sin(t)]), -1, 1), axis=0)
+    else:
+        pos = np.column_stack([np.linspace(-0.4, 0.4, n), np.full(n, -1.0)])
+    n = len(pos)
+    team = (
+        [gv.QuadraticSensor()] * n if family == "quadratic" else [gv.GaussianSensor(0.8, 5.0)] * n
+    )
+    # The agents that may win a cell of the tile next to the first agent, as the kernel
+    # narrows a tile: more than the pairs' cap, so that the test covers that path.
+    ix, iy = (
+        np.clip(np.searchsorted(ax, p) // 32 * 32, 0, 32) for ax, p in zip(grid.axes, pos[0])
+    )
+    box = np.array([0.0, 0.0, *grid.axes[0][[ix, ix + 31]], *grid.axes[1][[iy, iy + 31]]])
+    pos3 = np.column_stack([np.zeros(n), pos])
+    kind = np.full(n, KIND_QUADRATIC if family == "quadratic" else KIND_GAUSSIAN)
+    pa, pb = np.full(n, np.log(0.8)), np.full(n, 5.0)
+    idx = np.empty(n, dtype=np.int64)
+    gaussian = family == "gaussian"
+    crowd = _box_candidates()(n, box, pos3, kind, pa, pb, np.full(n, np.inf), gaussian, idx)
+    assert crowd > kernel._ROW_PAIRS_MAX
+    for search in (False, True) if gaussian else (False,):
+        phi = np.random.default_rng(n).random(grid.shape)
+        a = gv.voronoi_pass(grid, pos, team, phi, search=search, backend="numba")
+        b = gv.voronoi_pass(grid, pos, team, phi, search=search, backend="numpy")
+        assert_same_pass(a, b)
