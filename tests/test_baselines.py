@@ -304,25 +304,30 @@ def test_a_baseline_without_a_speed_says_so():
 
 
 @settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(
-    seed=st.integers(0, 2**31 - 1),
-    angle=st.floats(0, 2 * math.pi),
-    frac=st.floats(0, 1),
-    speed=st.floats(0.2, 1.5),
-)
-def test_greedy_never_removes_less_than_a_random_move(seed, angle, frac, speed):
+@given(seed=st.integers(0, 2**31 - 1), speed=st.floats(0.2, 1.5))
+def test_greedy_never_removes_less_than_staying_or_a_full_step_it_tries(seed, speed):
+    """Greedy tries staying put and a full step along each of its headings, then
+    refines the best by a compass search that only takes improvements: it never
+    removes less than any of those moves. (Not less than any move within reach: a
+    partial step can beat the search, as seed 0, speed 0.625 and a step of 0.35 along
+    x do, which an earlier form of this test claimed it could not.)"""
+    from gvsearch.strategies._baselines import _directions
+
     rng = np.random.default_rng(seed)
     grid = gv.Grid.square(8.0, 32)
     phi = mixture(grid, rng)
     team = [gv.GaussianSensor(rng.uniform(0.3, 0.95), rng.uniform(0.1, 2.0))]
     p0 = rng.uniform(0.5, 7.5, size=(1, 2))
-    opts = gv.SimulationOptions(strategy=Greedy(speed=speed), target=0.0, max_time=3)
+    greedy_strategy = Greedy(speed=speed)
+    opts = gv.SimulationOptions(strategy=greedy_strategy, target=0.0, max_time=3)
     greedy = gv.Simulation(grid, p0, team, phi, options=opts)
-    other = gv.Simulation(grid, p0, team, phi, options=opts.replace(strategy="hcds"))
     greedy.step()
-    other.step(velocities=[[speed * frac * math.cos(angle), speed * frac * math.sin(angle)]])
-    best, rand = greedy.result().objective[-1], other.result().objective[-1]
-    assert best >= rand - 1e-9 * abs(rand)
+    best = greedy.result().objective[-1]
+    for v in np.concatenate([[[0.0, 0.0]], speed * _directions(2, greedy_strategy.directions)]):
+        other = gv.Simulation(grid, p0, team, phi, options=opts.replace(strategy="hcds"))
+        other.step(velocities=[v])
+        tried = other.result().objective[-1]
+        assert best >= tried - 1e-9 * abs(tried), v
     assert np.linalg.norm(greedy.positions - p0) <= speed + 1e-9
 
 

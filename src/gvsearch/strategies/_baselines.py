@@ -516,7 +516,9 @@ def _directions(ndim: int, count: int) -> NDArray[np.float64]:
 
 @dataclass(frozen=True)
 class Greedy(_OwnHeading):
-    """Each step, move to the reachable point where a search removes the most.
+    """Each step, move to the point within reach where a search removes the most, of
+    those it tries: staying put, a full step along each heading, then a compass search
+    around the best of these (a local search: a step it does not try may remove more).
 
     Parameters
     ----------
