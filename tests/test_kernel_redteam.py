@@ -18,7 +18,13 @@ from gvsearch.core import _numba_backend, config
 from gvsearch.core._partition import evaluate
 from gvsearch.core._team import Team, Workspace
 from gvsearch.space._domain import Domain, as_domain
-from test_kernels import _box_candidates, _row_narrowing, assert_same_pass
+from test_kernels import (
+    _assert_dropped_lose_every_point,
+    _box_candidates,
+    _row_narrowing,
+    _row_scores,
+    assert_same_pass,
+)
 
 # A grid whose rows (the last axis) are 1e-162 a cell: squared distances along a row,
 # the scores -r^2 of quadratic sensors, are subnormal numbers (below 2.2e-308), whose
@@ -120,18 +126,8 @@ def test_row_dominance_holds_with_the_kernel_arithmetic_at_extreme_scales(
     kind, pa, pb, r2max = _extreme_sensors(rng, n, s, family)
     with np.errstate(all="ignore"):
         dropped = _row_narrowing()(pos, kind, pa, pb, r2max, qx, qy, lo, hi)
-        ex = qx[None, :] - pos[:, 0, None]
-        ey = qy[None, :] - pos[:, 1, None]
-        d = az[None, None, :] - pos[:, 2, None, None]
-        r2 = (ex * ex + ey * ey)[:, :, None] + d * d
-        a, b = pa[:, None, None], pb[:, None, None]
-        score = -r2 if family == "quadratic" else a - b * r2
-        score = np.where(r2 <= r2max[:, None, None], score, -np.inf)
-    for m, t in zip(*np.nonzero(dropped)):
-        others = np.delete(score[:, t], m, axis=0).max(axis=0)
-        beaten = (others > score[m, t]) | (score[m, t] == -np.inf)
-        where = np.flatnonzero(~beaten)[:3]
-        assert np.all(beaten), f"agent {m} dropped from row {t}, not beaten at {where}"
+        score = _row_scores(pos, kind, pa, pb, r2max, qx, qy, az)
+    _assert_dropped_lose_every_point(dropped, score)
 
 
 def test_a_tie_a_fixed_distance_ulp_apart_keeps_the_lower_index():

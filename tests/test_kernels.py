@@ -177,6 +177,16 @@ def _row_scores(pos, kind, pa, pb, r2max, qx, qy, z):
     return np.where(r2 <= r2max[:, None, None], score, -np.inf)
 
 
+def _assert_dropped_lose_every_point(dropped, score):
+    """Each agent ``m`` dropped from row ``t`` (``dropped[m, t]``) scores below another
+    agent at every point of the row it reaches (``score`` as :func:`_row_scores`)."""
+    for m, t in zip(*np.nonzero(dropped)):
+        others = np.delete(score[:, t], m, axis=0).max(axis=0)
+        beaten = (others > score[m, t]) | (score[m, t] == -np.inf)
+        where = np.flatnonzero(~beaten)[:3]
+        assert np.all(beaten), f"agent {m} dropped from row {t}, not beaten at {where}"
+
+
 @settings(max_examples=400, deadline=None)
 @given(
     a=st.tuples(st.floats(-50, 0), st.floats(-50, 0)),
@@ -246,9 +256,7 @@ def test_row_dominance_drops_only_agents_that_win_no_cell(seed, n, n_rows, famil
     dropped = _row_narrowing()(pos, kind, pa, pb, r2max, qx, qy, lo, hi)
     z = np.concatenate([np.linspace(lo, hi, 129), [lo, hi]])
     score = _row_scores(pos, kind, pa, pb, r2max, qx, qy, z)
-    for m, t in zip(*np.nonzero(dropped)):
-        others = np.delete(score[:, t], m, axis=0).max(axis=0)
-        assert np.all((others > score[m, t]) | (score[m, t] == -np.inf)), (m, t)
+    _assert_dropped_lose_every_point(dropped, score)
     whole = np.all(score[0] > -np.inf, axis=1)  # the rows agent 0 reaches whole
     assert np.all(dropped[n, whole])
 

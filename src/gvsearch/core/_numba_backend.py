@@ -342,8 +342,8 @@ def _compile_apart(kernel) -> None:
     """Where numba's cache does not hold the kernel yet, start a second process that
     compiles the sweep's leaves (``kernel.compile_leaves``) while this one compiles the
     sweep and a few small leaves (``kernel._COMPILED_HERE``), then waits for it
-    (``kernel.before_leaves``): numba's cache, safe for
-    processes that write it at once, hands them over. Not in a process of a pool (a
+    (``kernel.before_leaves``): numba's cache, safe for processes that write it at
+    once, hands them over. Not in a process of a pool (a
     sweep's workers), which would start one each, nor where one core would run both."""
     global _apart_process, _apart_started
     if _apart_process is not None:

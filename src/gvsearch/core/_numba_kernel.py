@@ -21,8 +21,9 @@ each agent's score is a quadratic in the row coordinate, and an agent that anoth
 beats on the whole row, by a margin above rounding, is dropped (:func:`_row_dominance`).
 Blocks and tiles are narrowed alike, by the agent with the best score guaranteed on
 them (:func:`_candidates`).
-A row with one candidate is labelled, valued, searched and summed in one loop, a row
-with several ranks them in SIMD loops and then sums each candidate's cells. The exact
+A row with one candidate is labelled, valued, searched and summed in one loop, and so
+are rows of two or three candidates of a few kinds (see :func:`_tile`); any other row
+ranks its candidates in SIMD loops and then sums each candidate's cells. The exact
 part (candidates, distances along the row's fixed axes) runs in :func:`_sweep`;
 the row loops, the only code compiled with reassociation so that their sums vectorize,
 in :func:`_tile`, whose docstring says why distances and labels stay exact.
@@ -1037,9 +1038,9 @@ def _sweep(taken, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h,
     """Sweep chunks of ``n_chunks`` until none is left, chunk ``c`` the ``c``-th of
     ``n_chunks`` runs of consecutive blocks as equal as can be: the next chunk is the
     number in ``taken[0]``, which each sweep sharing it increments as it takes one
-    (:func:`_take`). Adds into ``part_h[c]``
-    their sum of ``phi * f_best``, into ``part_s0[c]`` and ``part_s1[c]`` each agent's
-    centroid sums and into ``part_ha[c]`` its share of that sum: each chunk's sums are
+    (:func:`_take`). Adds into ``part_h[c]`` their sum of ``phi * f_best``, into
+    ``part_s0[c]`` and ``part_s1[c]`` each agent's centroid sums and into
+    ``part_ha[c]`` its share of that sum: each chunk's sums are
     those of its blocks in their order, whichever thread took it. A chunk's sums are set
     to zero when it is taken, so that they may hold anything before the pass.
 
