@@ -74,15 +74,36 @@ def _inner(**options: Any) -> Any:
     wrappers that let Python and C call them, each compiles in about two thirds of the
     time (1 s of a machine's first run). numba's type hints omit these two options.
 
-    All with numpy's error model (see _axis_upper), even those that do not divide:
-    numba compiles an overload such as ``max`` once for each set of compiler options
-    that calls it, so fewer distinct sets are fewer compilations.
+    All with numpy's error model (see _axis_upper), even those that do not divide, and
+    without SSA (:class:`_NoSSA`): numba compiles an overload such as ``max`` once for
+    each set of compiler options that calls it, so fewer distinct sets are fewer
+    compilations.
     """
     options.setdefault("error_model", "numpy")
+    options.setdefault("pipeline_class", _NoSSA)
     return numba.njit(cache=True, no_cpython_wrapper=True, no_cfunc_wrapper=True, **options)  # type: ignore[call-overload]
 
 
-class _NoAlias(numba.core.compiler.Compiler):
+class _NoSSA(numba.core.compiler.Compiler):
+    """numba's compiler without its SSA reconstruction (``enable_ssa``, the flag numba
+    itself clears for the functions it inlines): every compiled function of the
+    kernel's. That pass rewrites each variable of a large function block by block, and
+    took a fifth of the sweep's and _tile's compilation (the sweep 5.6 -> 4.1 s, _tile
+    5.3 -> 4.6 s of a machine's first run), for the same machine code: LLVM builds SSA
+    form itself.
+
+    Without it numba gives a variable one type throughout its function, so a name is
+    never reused for values of another type (an unsigned index and a signed one add up
+    to a float64).
+    """
+
+    def __init__(self, typingctx, targetctx, library, args, return_type, flags, locals):
+        flags = flags.copy()
+        flags.enable_ssa = False
+        super().__init__(typingctx, targetctx, library, args, return_type, flags, locals)
+
+
+class _NoAlias(_NoSSA):
     """numba's compiler with its ``noalias`` flag: every pointer argument of the
     compiled function is LLVM ``noalias``, so that the vectorized loops need no run-time
     test that their arrays do not overlap (two compares per pair of arrays, at each
@@ -196,7 +217,7 @@ _C13, _C12, _C11, _C10, _C9, _C8, _C7, _C6, _C5, _C4, _C3, _C2 = (
 
 
 # With a wrapper, for the tests to call it from Python.
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(cache=True, error_model="numpy", pipeline_class=_NoSSA)
 def _exp(x):
     """``exp(x)`` for ``-708 <= x <= 709`` within about one ulp, in plain arithmetic that
     vectorizes (``math.exp`` is a scalar call): ``2^n e^r`` with ``n`` the nearest
@@ -683,8 +704,8 @@ def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, checked, qx, qy, az, b
             # The rows of a tile lie a grid row apart, a few cache lines each: too short
             # for the hardware prefetcher, so fetch the arrays of a row further on now.
             ahead = np.uint64(seg_lo[r + _AHEAD])
-            for k in range(0, seg_n[r + _AHEAD], _LINE):
-                u = ahead + np.uint64(k)
+            for line in range(0, seg_n[r + _AHEAD], _LINE):
+                u = ahead + np.uint64(line)
                 _prefetch(phi, u if want_moments else zero)
                 _prefetch(value, u)
                 _prefetch(labels, u)
@@ -1033,7 +1054,7 @@ _call_exps = _through(_exps)
 
 
 # No C wrapper (no_cfunc_wrapper): only Python calls it.
-@numba.njit(cache=True, nogil=True, no_cfunc_wrapper=True)  # type: ignore[call-overload]
+@numba.njit(cache=True, nogil=True, no_cfunc_wrapper=True, pipeline_class=_NoSSA)  # type: ignore[call-overload]
 def _sweep(taken, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h, part_ha, leaves):
     """Sweep chunks of ``n_chunks`` until none is left, chunk ``c`` the ``c``-th of
     ``n_chunks`` runs of consecutive blocks as equal as can be: the next chunk is the
@@ -1567,7 +1588,9 @@ def fused_pass_serial(geom, team, fields, flags, sums, dv, out):
 
 # Called from Python once a pass, after the sweep: in one compiled loop, not the dozen
 # numpy operations on arrays of a few agents that took a fifth of a pass on 100² cells.
-@numba.njit(cache=True, nogil=True, no_cfunc_wrapper=True, error_model="numpy")  # type: ignore[call-overload]
+@numba.njit(  # type: ignore[call-overload]
+    cache=True, nogil=True, no_cfunc_wrapper=True, error_model="numpy", pipeline_class=_NoSSA
+)
 def _finish(part_s0, part_s1, part_h, part_ha, pos, dv, out):
     """The chunks' partial sums of a pass added up and turned into what it reports:
     :func:`gvsearch.core._reference.finish` (the reference) for sums in chunks.
