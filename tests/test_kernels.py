@@ -534,6 +534,32 @@ def test_leaves_compiled_apart_serve_the_sweep(tmp_path):
     assert compiled == []
 
 
+def test_every_compiled_function_of_the_kernels_compiles_without_ssa():
+    """numba's SSA pass took a fifth of the kernel's compilation on a machine's first
+    run (_numba_kernel._NoSSA): a function of the pass's or of the greedy moves' kernel
+    compiled with numba's own compiler would bring it back, and compile the overloads
+    it calls once more for its other flags."""
+    import numba
+
+    from gvsearch.core import _moves_kernel, _numba_kernel
+
+    found = []
+    for module in (_numba_kernel, _moves_kernel):
+        for name, value in vars(module).items():
+            if isinstance(value, numba.core.registry.CPUDispatcher):
+                found.append(name)
+                pipeline = value._compiler.pipeline_class
+                assert issubclass(pipeline, _numba_kernel._NoSSA), f"{name}: {pipeline}"
+    assert {"_sweep", "_tile", "_finish", "_exp", "score_moves"} <= set(found)
+    # And the flag reaches numba's pipeline, which then runs no SSA pass (numba's own
+    # compiler runs "reconstruct_ssa").
+    probe = numba.njit(pipeline_class=_numba_kernel._NoSSA)(lambda x: x + 1.0)
+    probe(1.0)
+    ((cres,),) = [tuple(probe.overloads.values())]
+    assert cres.metadata["pipeline_times"]["nopython"]
+    assert not any("ssa" in p for p in cres.metadata["pipeline_times"]["nopython"])
+
+
 def test_a_leaf_called_with_other_types_is_a_typing_error():
     """The sweep calls its leaves through their addresses, held to the declared types:
     any other call would be undefined behaviour."""
