@@ -522,7 +522,7 @@ def test_leaves_compiled_apart_serve_the_sweep(tmp_path):
             check=True,
         )
         status, leaves, compiled, here = (out.stdout.splitlines() + ["", ""])[:4]
-        return status, set(leaves.split()) | {"_tile"}, compiled.split(), here.split()
+        return status, set(leaves.split()), compiled.split(), here.split()
 
     status, leaves, compiled, here = first_pass()
     assert status == "0", "no second process, or it failed"
@@ -599,7 +599,7 @@ def test_no_leaf_process_in_a_pool_on_one_core_or_in_an_app(monkeypatch):
 
     cold = types.SimpleNamespace(
         __file__=kernel.__file__,
-        _tile_twice=types.SimpleNamespace(
+        _tile=types.SimpleNamespace(
             _cache=types.SimpleNamespace(_cache_file=types.SimpleNamespace(_load_index=dict))
         ),
     )

@@ -409,7 +409,7 @@ def _cold(kernel) -> bool:
     # largest leaf. Private, so a failure to read it counts as warm (nothing is started
     # or compiled ahead).
     try:
-        return not kernel._tile_twice._cache._cache_file._load_index()
+        return not kernel._tile._cache._cache_file._load_index()
     except Exception:
         return False
 

@@ -979,25 +979,6 @@ def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, checked, qx, qy, az, b
     return removed
 
 
-# The leaf the sweep calls (through its address), for _tile's code optimized twice: a
-# numba function links in the code of each function it calls and runs LLVM's module
-# passes over it again, and _tile's loops come out 3 % faster from the second round
-# (the 1000-agent pass on one thread, 22.5 against 23.2 ms), as they did when the
-# sweep linked _tile in. Here the second round runs where _tile is compiled, in the
-# second process on a machine's first run.
-@_inner(fastmath={"reassoc"}, pipeline_class=_NoAlias)
-def _tile_twice(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, checked, qx, qy, az, bz0, c_agent,
-                c_mode, c_base, c_eb, pos, kind, pa, pb, r2max, erow, phi, labels, value,
-                phi_out, mask, want_moments, do_search, has_mask, best, slot, fval, w, fe,
-                s0, s1, by_agent):  # fmt: skip
-    return _tile(
-        n_seg, seg_lo, seg_z0, seg_n, seg_first, count, checked, qx, qy, az, bz0, c_agent,
-        c_mode, c_base, c_eb, pos, kind, pa, pb, r2max, erow, phi, labels, value, phi_out,
-        mask, want_moments, do_search, has_mask, best, slot, fval, w, fe, s0, s1,
-        by_agent=by_agent,
-    )  # fmt: skip
-
-
 def _through(leaf: Any) -> Any:
     """An intrinsic that calls ``leaf``'s compiled code at an address, ``call(address,
     *leaf's arguments)``: how the sweep calls its leaves (:func:`_leaf_types`).
@@ -1042,7 +1023,7 @@ def _through(leaf: Any) -> Any:
     return intrinsic(typer)
 
 
-_call_tile = _through(_tile_twice)
+_call_tile = _through(_tile)
 _call_candidates = _through(_candidates)
 _call_count_inside = _through(_count_inside)
 _call_fill = _through(_fill)
@@ -1657,7 +1638,7 @@ def _leaf_types() -> list[tuple[Any, tuple[types.Type, ...], types.Type]]:
     )
     box = (i8, i8, i8, i8, i8, i8)
     return [
-        (_tile_twice, tile, f8),
+        (_tile, tile, f8),
         (_candidates, (i8, ai, af2, af, b1, b1, ai, af, af), i8),
         (_count_inside, (mask, *box), i8),
         (_fill, (fields, b1, i8, *box), types.none),
