@@ -494,7 +494,8 @@ gv.voronoi_pass(grid, [[1.0, 1.0], [3.0, 2.0]], team, grid.uniform())
 p = backend._apart_process
 print("none" if p is None else p.wait(timeout=120))
 here = kernel._COMPILED_HERE
-print(" ".join(leaf.py_func.__name__ for leaf, _, _ in kernel._leaf_types() if leaf not in here))
+apart = [leaf.py_func.__name__ for leaf, _, _ in kernel._leaf_types() if leaf not in here]
+print(" ".join(apart + ["_finish"]))
 print(" ".join(compiled))
 print(" ".join(leaf.py_func.__name__ for leaf in here))
 """
@@ -508,9 +509,9 @@ def test_leaves_compiled_apart_serve_the_sweep(tmp_path):
     """On an empty numba cache the first pass (here, :func:`compile_for_workers`'s)
     starts a second process that compiles the sweep's leaves, compiles the sweep and a
     few leaves of its own (``_COMPILED_HERE``) meanwhile, waits for the others and
-    loads them from the cache instead of compiling them, for the types of every pass
-    (one more compiles nothing); on the cache they leave, no process starts and nothing
-    is compiled."""
+    ``_finish`` and loads them from the cache instead of compiling them, for the types
+    of every pass (one more compiles nothing); on the cache they leave, no process
+    starts and nothing is compiled."""
     env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
 
     def first_pass():

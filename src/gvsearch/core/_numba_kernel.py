@@ -1659,17 +1659,20 @@ def _finish_types() -> tuple[types.Type, ...]:
 #: The leaves that the process of the pass compiles itself, after the sweep and before
 #: it waits for the others (:func:`_link`): the sweep and _finish compile in 5.6 s, the
 #: leaves in 7.2 s, of which these take 0.8 (the demo's cold run 9.1 -> 7.9-8.1 s with
-#: _fill too, which then made this process the slower by 0.4 s).
+#: _fill too, which then made this process the slower by 0.4 s). Without numba's SSA
+#: pass (_NoSSA) and _tile_twice this process was the slower again, by 0.2-0.9 s in
+#: four cold runs: _finish (0.3-0.5 s) is the second process's now.
 _COMPILED_HERE = (_candidates, _count_inside)
 
 
 def compile_leaves() -> None:
     """Compile the sweep's leaves into numba's cache, but those of
-    :data:`_COMPILED_HERE`: what a second process does while the first compiles the
-    sweep, on a machine's first run (``_numba_backend``)."""
+    :data:`_COMPILED_HERE`, and then :func:`_finish`: what a second process does while
+    the first compiles the sweep, on a machine's first run (``_numba_backend``)."""
     for leaf, args, _ in _leaf_types():
         if leaf not in _COMPILED_HERE:
             leaf.compile(args)
+    _finish.compile(_finish_types())
 
 
 def _nothing() -> None:
@@ -1688,9 +1691,9 @@ def _link(args: tuple) -> tuple[int, ...]:
     """The addresses of the leaves' compiled code, for the sweep's last argument.
 
     On the first pass of a process: the sweep compiled (or loaded) first, for the types
-    of ``args`` (its other arguments), :func:`_finish` and the leaves of
-    :data:`_COMPILED_HERE`, then :data:`before_leaves`, then each other leaf compiled or
-    loaded from numba's cache, where a second process may have put it meanwhile.
+    of ``args`` (its other arguments), and the leaves of :data:`_COMPILED_HERE`, then
+    :data:`before_leaves`, then each other leaf and :func:`_finish` compiled or loaded
+    from numba's cache, where a second process may have put them meanwhile.
     Idempotent, so that threads racing here get the same addresses.
     """
     global _LEAVES
@@ -1700,9 +1703,6 @@ def _link(args: tuple) -> tuple[int, ...]:
     )
     if sweep_types not in _sweep.overloads:
         _sweep.compile(sweep_types)
-    # Python calls it after every sweep: compiled (or loaded) here, while a second
-    # process may still compile the leaves (0.3 s of a machine's first run).
-    _finish.compile(_finish_types())
     for leaf, argtys, _ in leaves:
         if leaf in _COMPILED_HERE:
             leaf.compile(argtys)
@@ -1717,5 +1717,7 @@ def _link(args: tuple) -> tuple[int, ...]:
         if not address:  # numba's answer for a symbol it does not define: a call would crash
             raise RuntimeError(f"no compiled code for {leaf.__name__}")
         addresses.append(address)
+    # Python calls it after every sweep.
+    _finish.compile(_finish_types())
     _LEAVES = tuple(addresses)
     return _LEAVES
