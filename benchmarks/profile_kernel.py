@@ -2,6 +2,7 @@
 numba pass when it compiles.
 
     python benchmarks/profile_kernel.py run [--case g] [--calls 200] [--threads 1]
+        [--annotate NAME]
     python benchmarks/profile_kernel.py compile
 
 ``run`` profiles ``--calls`` passes of one of ``benchmarks/versions.py``'s cases (``g``
@@ -35,6 +36,7 @@ import json
 import os
 import re
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -45,7 +47,8 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 
 # Bytes read for --annotate: more than the largest compiled function (the sweep's code
-# is about 40 kB); what lies past the function's end takes no samples of its own.
+# is about 40 kB). A function's samples and code stop at the next compiled function's
+# start (small leaves lie a page or two apart).
 _CODE_BYTES = 1 << 17
 
 
@@ -66,9 +69,10 @@ def _addresses() -> dict[str, int]:
         for cres in dispatcher.overloads.values():
             name = cres.fndesc.llvm_func_name
             found[dispatcher.__name__] = cres.library.get_pointer_to_function(name)
-    for name in ("NRT_incref", "NRT_decref", "NRT_MemInfo_call_dtor"):
+    # (NRT_MemInfo_call_dtor is C code of numba's, not the JIT's: perf names its library.)
+    for name in ("NRT_incref", "NRT_decref"):
         found[name] = rtsys.library.get_pointer_to_function(name)
-    return found
+    return {name: a for name, a in found.items() if a}
 
 
 def _child(args: argparse.Namespace) -> None:
@@ -79,21 +83,28 @@ def _child(args: argparse.Namespace) -> None:
     sys.path.insert(0, str(HERE))
     from versions import _cases
 
-    numba.set_num_threads(args.threads)
+    try:
+        numba.set_num_threads(args.threads)
+    except ValueError as exc:
+        raise SystemExit(f"--threads: {exc}") from None
     fn = _cases("gvsearch")[args.case]
     fn()  # compiled or loaded, before the passes that count
-    # The parent attaches perf now: the samples are the passes' alone.
+    addresses = _addresses()
+    if args.annotate and args.annotate not in addresses:
+        known = ", ".join(sorted(addresses))
+        raise SystemExit(f"--annotate: no compiled function {args.annotate!r} (of {known})")
+    # The parent attaches perf now, and stops it once the passes are done: the samples
+    # are the passes' alone, not this process's exit (its garbage collection).
     print("ready", flush=True)
     sys.stdin.readline()
     t = time.perf_counter()
     for _ in range(args.calls):
         fn()
     per_call = (time.perf_counter() - t) / args.calls
-    addresses = _addresses()
+    print("done", flush=True)
+    sys.stdin.readline()
     code = {}
     if args.annotate:
-        if args.annotate not in addresses:
-            raise SystemExit(f"--annotate: no compiled function {args.annotate!r}")
         start = addresses[args.annotate]
         code = {"start": start, "hex": ctypes.string_at(start, _CODE_BYTES).hex()}
     found = {"per_call": per_call, "at": addresses, "code": code}
@@ -115,10 +126,8 @@ def _samples(data: Path) -> list[tuple[int, str]]:
     return out
 
 
-def _annotate(samples: list[tuple[int, str]], code: dict, name: str) -> None:
-    """The windows of 64 instructions of ``code`` with the most samples."""
-    if shutil.which("objdump") is None:
-        raise SystemExit("--annotate needs objdump (binutils) on the PATH")
+def _annotate(samples: list[tuple[int, str]], code: dict, name: str, end: int) -> None:
+    """The windows of 64 instructions of ``code`` (up to ``end``) with the most samples."""
     start = code["start"]
     with tempfile.NamedTemporaryFile(suffix=".bin") as raw:
         raw.write(bytes.fromhex(code["hex"]))
@@ -131,8 +140,9 @@ def _annotate(samples: list[tuple[int, str]], code: dict, name: str) -> None:
     for line in asm.splitlines():
         m = re.match(r"\s*([0-9a-f]+):\s+(?:[0-9a-f]{2} )+\s*(.*)", line)
         if m:
-            lines.append((int(m.group(1), 16), m.group(2)))
-    hits = collections.Counter(ip for ip, _ in samples if start <= ip < start + _CODE_BYTES)
+            if int(m.group(1), 16) < end:
+                lines.append((int(m.group(1), 16), m.group(2)))
+    hits = collections.Counter(ip for ip, _ in samples if start <= ip < end)
     total = sum(hits.values())
     if not total:
         print(f"\nno samples in {name}")
@@ -157,6 +167,8 @@ def _annotate(samples: list[tuple[int, str]], code: dict, name: str) -> None:
 def _run(args: argparse.Namespace) -> None:
     if shutil.which("perf") is None:
         raise SystemExit("run needs Linux perf on the PATH (the linux-perf package)")
+    if args.annotate and shutil.which("objdump") is None:
+        raise SystemExit("--annotate needs objdump (binutils) on the PATH")
     with tempfile.TemporaryDirectory(prefix="gvsearch-profile-") as tmp:
         data, out = Path(tmp) / "perf.data", Path(tmp) / "child.json"
         child = [sys.executable, __file__, "run", "--case", args.case, "--child-out", str(out)]
@@ -171,9 +183,18 @@ def _run(args: argparse.Namespace) -> None:
         perf = subprocess.Popen(record + ["-p", str(proc.pid)])
         time.sleep(0.5)  # perf attached
         proc.stdin.write("go\n")
-        proc.stdin.close()
+        proc.stdin.flush()
+        if proc.stdout.readline().strip() == "done":
+            perf.send_signal(signal.SIGINT)  # before the child's exit
+        recorded = perf.wait()
+        try:
+            proc.stdin.write("\n")
+            proc.stdin.close()
+        except BrokenPipeError:  # the child failed: its status says so
+            pass
         status = proc.wait()
-        perf.wait()
+        if recorded not in (0, -signal.SIGINT):
+            raise SystemExit(f"perf record failed (exit status {recorded})")
         if status != 0 or not out.exists():
             raise SystemExit(f"the profiled process failed (exit status {status})")
         found = json.loads(out.read_text())
@@ -197,7 +218,9 @@ def _run(args: argparse.Namespace) -> None:
     for name, count in shares.most_common(16):
         print(f"| {name} | {100 * count / total:.1f} % |")
     if args.annotate:
-        _annotate(samples, found["code"], args.annotate)
+        start = found["code"]["start"]
+        end = min([a for a in keys if a > start] + [start + _CODE_BYTES])
+        _annotate(samples, found["code"], args.annotate, end)
 
 
 def _compile(args: argparse.Namespace) -> None:

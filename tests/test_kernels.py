@@ -540,24 +540,41 @@ def test_every_compiled_function_of_the_kernels_compiles_without_ssa():
     compiled with numba's own compiler would bring it back, and compile the overloads
     it calls once more for its other flags."""
     import numba
+    from numba.core import compiler, untyped_passes
+    from numba.core.registry import cpu_target
 
     from gvsearch.core import _moves_kernel, _numba_kernel
 
-    found = []
+    def passes(pipeline_class):
+        # The passes of the pipelines numba builds with this compiler (none compiled).
+        flags = compiler.Flags()
+        made = pipeline_class(
+            cpu_target.typing_context, cpu_target.target_context, None, (), None, flags, {}
+        )
+        return [p for manager in made.define_pipelines() for p, _ in manager.passes]
+
+    found = {}
     for module in (_numba_kernel, _moves_kernel):
         for name, value in vars(module).items():
             if isinstance(value, numba.core.registry.CPUDispatcher):
-                found.append(name)
-                pipeline = value._compiler.pipeline_class
+                found[name] = pipeline = value._compiler.pipeline_class
                 assert issubclass(pipeline, _numba_kernel._NoSSA), f"{name}: {pipeline}"
     assert {"_sweep", "_tile", "_finish", "_exp", "score_moves"} <= set(found)
+    # Each compiler the kernels use (_NoAlias too, which sets a flag of its own) runs no
+    # SSA pass; numba's own does, so the test would see one.
+    assert untyped_passes.ReconstructSSA in passes(compiler.Compiler)
+    for pipeline in set(found.values()):
+        assert untyped_passes.ReconstructSSA not in passes(pipeline), pipeline
     # And the flag reaches numba's pipeline, which then runs no SSA pass (numba's own
     # compiler runs "reconstruct_ssa").
-    probe = numba.njit(pipeline_class=_numba_kernel._NoSSA)(lambda x: x + 1.0)
-    probe(1.0)
-    ((cres,),) = [tuple(probe.overloads.values())]
-    assert cres.metadata["pipeline_times"]["nopython"]
-    assert not any("ssa" in p for p in cres.metadata["pipeline_times"]["nopython"])
+    times = []
+    for pipeline in (compiler.Compiler, _numba_kernel._NoSSA):
+        probe = numba.njit(pipeline_class=pipeline)(lambda x: x + 1.0)
+        probe(1.0)
+        ((cres,),) = [tuple(probe.overloads.values())]
+        times.append(cres.metadata["pipeline_times"]["nopython"])
+    assert any("ssa" in p for p in times[0])
+    assert times[1] and not any("ssa" in p for p in times[1])
 
 
 def test_a_leaf_called_with_other_types_is_a_typing_error():
