@@ -392,8 +392,8 @@ def _watch(process: subprocess.Popen, done: threading.Event) -> None:
 
 #: How long after the second process's start the first pass waits for its leaves at
 #: most, before it compiles those still missing itself (seconds): the process takes
-#: about 6.6 s on its own, and a stalled one costs a first run this wait on top of its
-#: own compilation.
+#: 5-7 s on its own, and a stalled one costs a first run this wait on top of its own
+#: compilation.
 _APART_WAIT = 30.0
 
 
