@@ -100,7 +100,9 @@ def _kernel():
     if _COMPILED is None:
         import numba
 
-        @numba.njit(parallel=True, cache=True)
+        from .._jit import njit
+
+        @njit(parallel=True)
         def kernel(phi, out, ax, ay, az, pos, k, alpha, r2max, ndim):  # pragma: no cover
             nx, ny = ax.size, ay.size
             nz = az.size if ndim == 3 else 1

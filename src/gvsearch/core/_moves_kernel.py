@@ -12,7 +12,6 @@ from __future__ import annotations
 import math
 from typing import Any
 
-import numba
 import numpy as np
 from numba import types
 
@@ -20,6 +19,7 @@ from numba import types
 # split factors (whose in-row factor may underflow there). So does score_moves, in the
 # rows that reach below it: such a value is under 1e-304, but a density of 1e300, or a
 # sensor that reaches no cell centre above it, makes it count.
+from .._jit import njit
 from ._numba_kernel import _SPLIT_MIN, _array_type, _inner, _NoSSA
 
 # exp of a log f below this is 0 (the smallest subnormal is about e^-744.4).
@@ -39,7 +39,7 @@ def _row_total(t, n):
     return (s0 + s1) + (s2 + s3)
 
 
-@numba.njit(cache=True, nogil=True, pipeline_class=_NoSSA)
+@njit(nogil=True, pipeline_class=_NoSSA)
 def others_best(
     ax, ay, az, phi, mask, has_mask, labels_o, value_o, pos, pa, pb, i, rho, bar, kept,
     row_bar, row_base,
@@ -101,7 +101,7 @@ def others_best(
             row_base[ix * ny + iy] = _row_total(t, nz)
 
 
-@numba.njit(cache=True, nogil=True, pipeline_class=_NoSSA)
+@njit(nogil=True, pipeline_class=_NoSSA)
 def score_moves(ax, ay, az, rho, bar, kept, row_bar, row_base, a, b, reach, cand):
     """Sum over cells of ``rho * f_best`` with the agent of Gaussian parameters ``a, b``
     (log k, alpha) and squared range ``reach`` at each row of ``cand`` (shape

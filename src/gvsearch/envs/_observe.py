@@ -6,16 +6,16 @@ between cell centres), so an observation costs a few microseconds on top of the 
 
 from __future__ import annotations
 
-import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from .._jit import njit
 from ..space._grid import Grid
 
 __all__ = ["CropSampler", "neighbor_table"]
 
 
-@numba.njit(cache=True, inline="always")
+@njit(inline="always")
 def _bracket(x, lower, spacing, n):  # pragma: no cover - compiled
     """Cell-centre indices on either side of coordinate ``x`` and the weight of the upper."""
     u = (x - lower) / spacing - 0.5
@@ -27,7 +27,7 @@ def _bracket(x, lower, spacing, n):  # pragma: no cover - compiled
     return i, i + 1, u - i
 
 
-@numba.njit(cache=True)
+@njit()
 def _sample(phi, box, centers, offsets, out):  # pragma: no cover - compiled
     # phi is (nx, ny, nz); a 2-D grid comes as nz = 1 with a z axis that every sample
     # hits at the centre of its one cell, so the same loop serves both. box holds the
@@ -108,7 +108,7 @@ class CropSampler:
         return out
 
 
-@numba.njit(cache=True)
+@njit()
 def _neighbors(positions, params, comm_range, table, present):  # pragma: no cover - compiled
     n, d = positions.shape
     m = table.shape[1]

@@ -22,6 +22,7 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .._jit import njit
 from ._grid import Grid
 
 __all__ = ["Sight", "line_of_sight"]
@@ -156,7 +157,7 @@ def _clearance(free: NDArray[np.bool_]) -> NDArray[np.float64]:
     return np.asarray(distance_transform_edt(free), dtype=np.float64)
 
 
-@numba.njit(cache=True)
+@njit()
 def _sees(free, clear, px, py, qi, qj):  # pragma: no cover
     """Whether the segment from (px, py) to the centre of cell (qi, qj) stays free."""
     nx, ny = free.shape
@@ -201,7 +202,7 @@ def _sees(free, clear, px, py, qi, qj):  # pragma: no cover
             return True
 
 
-@numba.njit(parallel=True, cache=True)
+@njit(parallel=True)
 def _raster(free, clear, uv, reach, h, out):  # pragma: no cover
     nx, ny = free.shape
     for a in range(uv.shape[0]):
@@ -223,7 +224,7 @@ def _raster(free, clear, uv, reach, h, out):  # pragma: no cover
                         out[a, i, j] = _sees(free, clear, px, py, i, j)
 
 
-@numba.njit(parallel=True, cache=True)
+@njit(parallel=True)
 def _at_cells(free, clear, uv, ij, out):  # pragma: no cover
     for a in range(uv.shape[0]):
         for k in numba.prange(ij.shape[0]):

@@ -1,0 +1,52 @@
+"""``numba.njit`` with numba's cache, for every compiled function of gvsearch.
+
+numba loads a cached function only after refreshing its target context
+(``Cache.load_overload``): it imports and registers the implementations of everything
+numba can compile (its numpy, linear algebra, random, typed containers...), in case the
+function about to be compiled needs them. A function loaded from the cache is already
+machine code and needs none of that: the refresh took 0.33 s of a warm run's 1.6 s
+here, in every process that loads the kernel. The functions made by :func:`njit` load
+without it, after initializing only numba's runtime (NRT), whose symbols the machine
+code links to. A function that is not in the cache compiles as usual, and numba's
+compiler refreshes the context itself first.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numba
+from numba.core.runtime import rtsys
+
+__all__ = ["njit"]
+
+
+def njit(**options: Any) -> Callable[[Callable[..., Any]], Any]:
+    """``numba.njit(cache=True, **options)``, whose cached code loads without numba's
+    refresh of its target context (see the module's docstring).
+
+    Used as ``@njit(nogil=True)``. Where this numba's cache lacks the private methods
+    relied on (``_load_overload``, ``_guard_against_spurious_io_errors``), or numba's
+    JIT is disabled (``NUMBA_DISABLE_JIT``), the function loads as numba loads it.
+    """
+    jit = numba.njit(cache=True, **options)
+
+    def decorate(fn: Callable[..., Any]) -> Any:
+        dispatcher = jit(fn)
+        cache = getattr(dispatcher, "_cache", None)
+        load = getattr(cache, "_load_overload", None)
+        guard = getattr(cache, "_guard_against_spurious_io_errors", None)
+        if load is not None and guard is not None:
+
+            def load_overload(sig: Any, target_context: Any) -> Any:
+                rtsys.initialize(target_context)
+                with guard():
+                    return load(sig, target_context)
+                return None  # the guard swallowed an error reading the cache (Windows)
+
+            # The instance's own method: other functions' caches load as numba does.
+            cache.load_overload = load_overload  # type: ignore[union-attr]
+        return dispatcher
+
+    return decorate

@@ -1,0 +1,111 @@
+"""gvsearch's ``njit`` (``gvsearch._jit``): cached code loads without numba's refresh of
+its target context, and gives what numba's own loading gives."""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+EXAMPLE = Path(__file__).parent.parent / "examples" / "paper_case1_hcds.toml"
+
+# Counts the refreshes of numba's target contexts (the work gvsearch's njit saves), and
+# records which of ``names``' dispatchers loaded from the cache and which compiled.
+PROBE = """
+import json, sys
+import numba.core.base
+refreshes = []
+_refresh = numba.core.base.BaseContext.refresh
+def refresh(self):
+    refreshes.append(1)
+    return _refresh(self)
+numba.core.base.BaseContext.refresh = refresh
+{code}
+def counts(d):
+    return [sum(d._cache_hits.values()), sum(d._cache_misses.values())]
+print(json.dumps({{"refreshes": len(refreshes), "out": out,
+                  "counts": {{n: counts(d) for n, d in dispatchers.items()}}}}))
+"""
+
+
+def probe(code: str, env: dict[str, str] | None = None) -> dict:
+    proc = subprocess.run(
+        [sys.executable, "-c", PROBE.format(code=textwrap.dedent(code))],
+        capture_output=True,
+        text=True,
+        env={**os.environ, **(env or {})},
+    )
+    assert proc.returncode == 0, proc.stderr
+    return json.loads(proc.stdout.splitlines()[-1])
+
+
+MODULE = """
+import numpy as np
+from gvsearch._jit import njit
+
+@njit()
+def scaled(x, a):
+    return np.sum(x * a)
+"""
+
+USE = """
+import numpy as np
+import jitmod
+out = float(jitmod.scaled(np.arange(5.0), 2.5))
+dispatchers = {"scaled": jitmod.scaled}
+"""
+
+
+def test_a_cached_function_loads_without_a_refresh_and_gives_the_same(tmp_path):
+    (tmp_path / "jitmod.py").write_text(MODULE)
+    env = {"PYTHONPATH": os.pathsep.join([str(tmp_path), *sys.path]),
+           "NUMBA_CACHE_DIR": str(tmp_path / "cache")}  # fmt: skip
+    cold = probe(USE, env)
+    warm = probe(USE, env)
+    # Compiled first, with numba's refresh (its compiler's); then loaded, without one.
+    assert cold["counts"]["scaled"] == [0, 1] and cold["refreshes"] > 0
+    assert warm["counts"]["scaled"] == [1, 0] and warm["refreshes"] == 0
+    assert warm["out"] == cold["out"] == 25.0
+
+
+def test_after_a_load_without_refresh_numba_compiles_what_needs_its_registries(tmp_path):
+    # The refresh skipped installs numba's implementations (np.linalg's among them): a
+    # function compiled afterwards in the same process must still find them.
+    (tmp_path / "jitmod.py").write_text(MODULE)
+    env = {"PYTHONPATH": os.pathsep.join([str(tmp_path), *sys.path]),
+           "NUMBA_CACHE_DIR": str(tmp_path / "cache")}  # fmt: skip
+    probe(USE, env)
+    code = USE + textwrap.dedent("""
+        import numba
+        norm = numba.njit(lambda v: np.linalg.norm(v))
+        out = [out, float(norm(np.array([3.0, 4.0])))]
+    """)
+    got = probe(code, env)
+    assert got["counts"]["scaled"] == [1, 0]
+    assert got["out"] == [25.0, 5.0]
+
+
+KERNEL_PASS = f"""
+import gvsearch as gv
+from gvsearch.core import _numba_kernel as K
+sc = gv.load_scenario({str(EXAMPLE)!r})
+out = []
+for backend in ("numba", "numpy"):
+    sim = sc.simulation(backend=backend)
+    for _ in range(3):
+        sim.step()
+    out.append(sim.result().labels.ravel().tolist())
+dispatchers = {{"_sweep": K._sweep, "_tile": K._tile, "_finish": K._finish}}
+"""
+
+
+def test_a_warm_run_loads_the_kernel_without_a_refresh():
+    # The first process compiles what the cache lacks (the suite's earlier tests have
+    # usually done it); the second loads everything.
+    first = probe(KERNEL_PASS)
+    warm = probe(KERNEL_PASS)
+    assert all(counts == [1, 0] for counts in warm["counts"].values()), warm["counts"]
+    assert warm["refreshes"] == 0
+    # The loaded kernel's labels are the numpy reference's, and the compiled one's.
+    assert warm["out"][0] == warm["out"][1] == first["out"][0]
