@@ -289,3 +289,23 @@ def test_enclosed_by_names_the_surrounding_agent_only_when_there_is_one():
     # Between two strong cells: bordered by two agents, not nested.
     part = gv.partition(grid, [[2.0, 5.0], [5.0, 5.0], [8.0, 5.0]], [strong, weak, strong])
     np.testing.assert_array_equal(part.enclosed_by, [-1, -1, -1])
+
+
+@pytest.mark.parametrize("backend", ["numba", "numpy"])
+def test_a_pass_sets_every_field_of_its_results_as_their_constructors_would(rng, backend):
+    # evaluate builds them without their __init__ (_partition._made): every field must
+    # be there, and the results must equal those the constructors make of them.
+    import dataclasses
+
+    grid = gv.Grid.square(10.0, 40)
+    pos = random_positions(rng, grid, 4)
+    res = gv.voronoi_pass(grid, pos, random_team(rng, 4), grid.uniform(), backend=backend)
+    for obj in (res, res.partition):
+        names = [f.name for f in dataclasses.fields(obj)]
+        assert set(names) <= set(vars(obj))
+        again = dataclasses.replace(obj)  # through the constructor
+        for name in names:
+            assert getattr(again, name) is getattr(obj, name)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        res.objective = 0.0  # type: ignore[misc]
+    assert res.partition.cell_sizes.sum() == grid.n_cells
