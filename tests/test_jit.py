@@ -86,6 +86,70 @@ def test_after_a_load_without_refresh_numba_compiles_what_needs_its_registries(t
     assert got["out"] == [25.0, 5.0]
 
 
+PARALLEL_MODULE = """
+import numba
+import numpy as np
+from gvsearch._jit import njit
+
+@njit(parallel=True)
+def total(x):
+    s = 0.0
+    for i in numba.prange(x.size):
+        s += x[i] * x[i]
+    return s
+
+@numba.njit(cache=True)
+def plain(x):
+    return np.sum(x)
+"""
+
+PARALLEL_USE = """
+import numpy as np
+import jitmod
+x = np.arange(1000.0)
+out = [float(jitmod.total(x)), len(refreshes), numba.get_num_threads()]
+out.append(float(jitmod.plain(x)))
+dispatchers = {"total": jitmod.total, "plain": jitmod.plain}
+"""
+
+
+def test_a_parallel_function_loads_without_a_refresh_and_numbas_own_load_as_before(tmp_path):
+    # A parallel loop's code needs numba's threads, which its cached code starts itself
+    # (numba's reload hook for parfors), not the refresh; and only gvsearch's functions
+    # load without the refresh: another cached function of the process loads as numba
+    # loads it.
+    (tmp_path / "jitmod.py").write_text(PARALLEL_MODULE)
+    env = {"PYTHONPATH": os.pathsep.join([str(tmp_path), *sys.path]),
+           "NUMBA_CACHE_DIR": str(tmp_path / "cache")}  # fmt: skip
+    cold = probe(PARALLEL_USE, env)
+    warm = probe(PARALLEL_USE, env)
+    assert cold["counts"] == {"total": [0, 1], "plain": [0, 1]}
+    assert warm["counts"] == {"total": [1, 0], "plain": [1, 0]}
+    total, refreshes_then, threads, plain = warm["out"]
+    assert refreshes_then == 0 and warm["refreshes"] > 0  # plain's load refreshed
+    assert total == cold["out"][0] == float(sum(i * i for i in range(1000)))
+    assert plain == cold["out"][3] and threads >= 1
+
+
+def test_njit_falls_back_to_numbas_loading(monkeypatch):
+    # Where numba's cache lacks the private method relied on, or its JIT is disabled,
+    # gvsearch's njit is numba's.
+    import numba
+    import numba.core.caching
+
+    from gvsearch._jit import njit
+
+    def f(x):
+        return x + 1
+
+    assert "load_overload" in vars(njit()(f)._cache)
+    assert "load_overload" not in vars(numba.njit(cache=True)(f)._cache)
+    monkeypatch.delattr(numba.core.caching.Cache, "_load_overload")
+    assert "load_overload" not in vars(njit()(f)._cache)
+    monkeypatch.setattr(numba.core.config, "DISABLE_JIT", True)
+    assert njit(parallel=True)(f) is f
+
+
 KERNEL_PASS = f"""
 import gvsearch as gv
 from gvsearch.core import _numba_kernel as K

@@ -7,8 +7,9 @@ function about to be compiled needs them. A function loaded from the cache is al
 machine code and needs none of that: the refresh took 0.33 s of a warm run's 1.6 s
 here, in every process that loads the kernel. The functions made by :func:`njit` load
 without it, after initializing only numba's runtime (NRT), whose symbols the machine
-code links to. A function that is not in the cache compiles as usual, and numba's
-compiler refreshes the context itself first.
+code links to (a parallel function's cached code starts numba's threads itself, through
+numba's hook for reloading parallel loops). A function that is not in the cache
+compiles as usual, and numba's compiler refreshes the context itself first.
 """
 
 from __future__ import annotations
