@@ -150,6 +150,30 @@ def test_njit_falls_back_to_numbas_loading(monkeypatch):
     assert njit(parallel=True)(f) is f
 
 
+def test_after_a_load_without_refresh_numba_types_function_objects(tmp_path):
+    # numba types a WrapperAddressProtocol argument through a module that only the
+    # refresh imported; gvsearch's njit imports it, as the refresh of its loads did.
+    (tmp_path / "jitmod.py").write_text(MODULE)
+    env = {"PYTHONPATH": os.pathsep.join([str(tmp_path), *sys.path]),
+           "NUMBA_CACHE_DIR": str(tmp_path / "cache")}  # fmt: skip
+    probe(USE, env)
+    code = USE + textwrap.dedent("""
+        import ctypes, numba
+        from numba import types
+        cos = ctypes.cast(ctypes.CDLL(None).cos, ctypes.c_void_p).value
+        class Cos(types.WrapperAddressProtocol):
+            def __wrapper_address__(self):
+                return cos
+            def signature(self):
+                return types.float64(types.float64)
+        call = numba.njit(lambda f, x: f(x))
+        out = [out, call(Cos(), 0.0)]
+    """)
+    got = probe(code, env)
+    assert got["counts"]["scaled"] == [1, 0]
+    assert got["out"] == [25.0, 1.0]
+
+
 KERNEL_PASS = f"""
 import gvsearch as gv
 from gvsearch.core import _numba_kernel as K

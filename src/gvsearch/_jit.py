@@ -18,6 +18,12 @@ from collections.abc import Callable
 from typing import Any
 
 import numba
+
+# The one module of those the refresh imports that registers how numba types arguments
+# at call time (function objects: WrapperAddressProtocol): a process whose first use of
+# numba is calling such a function would fail to type it without (numba's own bug,
+# which the refresh of any earlier load hid). 1.4 ms.
+import numba.experimental.function_type
 from numba.core.runtime import rtsys
 
 __all__ = ["njit"]
