@@ -8,6 +8,8 @@ import sys
 import textwrap
 from pathlib import Path
 
+import numpy as np
+
 EXAMPLE = Path(__file__).parent.parent / "examples" / "paper_case1_hcds.toml"
 
 # Counts the refreshes of numba's target contexts (the work gvsearch's njit saves), and
@@ -197,3 +199,23 @@ def test_a_warm_run_loads_the_kernel_without_a_refresh():
     assert warm["refreshes"] == 0
     # The loaded kernel's labels are the numpy reference's, and the compiled one's.
     assert warm["out"][0] == warm["out"][1] == first["out"][0]
+
+
+def test_with_numbas_jit_disabled_a_run_falls_back_to_the_reference(tmp_path):
+    # NUMBA_DISABLE_JIT (numba's debugging switch) leaves the kernel's leaves plain
+    # Python functions, which it cannot call: the passes warn and run on numpy.
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "gvsearch", "run", str(EXAMPLE), "--out", str(out), "-q"]
+    cmd += ["--no-figures"]
+    proc = subprocess.run(
+        cmd, capture_output=True, text=True, env={**os.environ, "NUMBA_DISABLE_JIT": "1"}
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert "numba's JIT is disabled (NUMBA_DISABLE_JIT); using the numpy reference" in (
+        proc.stderr
+    )
+    import gvsearch as gv
+
+    ref = gv.run(EXAMPLE, backend="numpy")
+    got = gv.SearchResult.load(out / "result.nc")
+    np.testing.assert_array_equal(got.labels, ref.labels)

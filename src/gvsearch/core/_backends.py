@@ -74,18 +74,24 @@ BACKENDS: dict[str, Callable[..., PassOutput]] = {"numba": _numba, "numpy": _num
 assert tuple(BACKENDS) == get_args(Backend)
 
 _numba_ok: bool | None = None
+#: Why the kernel cannot run, where _numba_ok is False.
+_numba_why = "numba is not installed"
 _warned: set[str] = set()
 
 
 def _numba_importable() -> bool:
-    global _numba_ok
+    global _numba_ok, _numba_why
     if _numba_ok is None:
         try:
-            import numba  # noqa: F401
+            import numba
         except ImportError:
             _numba_ok = False
         else:
-            _numba_ok = True
+            # Under NUMBA_DISABLE_JIT the kernel's leaves are plain Python functions,
+            # which it cannot call through their addresses.
+            _numba_ok = not getattr(numba.config, "DISABLE_JIT", False)
+            if not _numba_ok:
+                _numba_why = "numba's JIT is disabled (NUMBA_DISABLE_JIT)"
     return _numba_ok
 
 
@@ -120,7 +126,7 @@ def resolve_backend(
     name = check_backend(backend)
     if name == "numba":
         if not _numba_importable():
-            name = _fall_back("numba is not installed")
+            name = _fall_back(_numba_why)
         elif team.compiled is None:
             # The compiled kernel knows only the built-in sensor families.
             name = _fall_back("the team has sensors the numba kernel does not know")
