@@ -59,10 +59,26 @@ dispatchers = {"scaled": jitmod.scaled}
 """
 
 
+def module_env(tmp_path: Path, source: str) -> dict[str, str]:
+    """The environment of a process that imports ``source`` as ``jitmod``, with a numba
+    cache of its own."""
+    (tmp_path / "jitmod.py").write_text(source)
+    path = os.pathsep.join([str(tmp_path), *sys.path])
+    return {"PYTHONPATH": path, "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+
+
+def after_a_load(tmp_path: Path, code: str) -> object:
+    """What ``code`` computes in a process that first loaded ``jitmod.scaled`` from the
+    cache, without a refresh."""
+    env = module_env(tmp_path, MODULE)
+    probe(USE, env)
+    got = probe(USE + textwrap.dedent(code), env)
+    assert got["counts"]["scaled"] == [1, 0]
+    return got["out"]
+
+
 def test_a_cached_function_loads_without_a_refresh_and_gives_the_same(tmp_path):
-    (tmp_path / "jitmod.py").write_text(MODULE)
-    env = {"PYTHONPATH": os.pathsep.join([str(tmp_path), *sys.path]),
-           "NUMBA_CACHE_DIR": str(tmp_path / "cache")}  # fmt: skip
+    env = module_env(tmp_path, MODULE)
     cold = probe(USE, env)
     warm = probe(USE, env)
     # Compiled first, with numba's refresh (its compiler's); then loaded, without one.
@@ -74,18 +90,12 @@ def test_a_cached_function_loads_without_a_refresh_and_gives_the_same(tmp_path):
 def test_after_a_load_without_refresh_numba_compiles_what_needs_its_registries(tmp_path):
     # The refresh skipped installs numba's implementations (np.linalg's among them): a
     # function compiled afterwards in the same process must still find them.
-    (tmp_path / "jitmod.py").write_text(MODULE)
-    env = {"PYTHONPATH": os.pathsep.join([str(tmp_path), *sys.path]),
-           "NUMBA_CACHE_DIR": str(tmp_path / "cache")}  # fmt: skip
-    probe(USE, env)
-    code = USE + textwrap.dedent("""
+    code = """
         import numba
         norm = numba.njit(lambda v: np.linalg.norm(v))
         out = [out, float(norm(np.array([3.0, 4.0])))]
-    """)
-    got = probe(code, env)
-    assert got["counts"]["scaled"] == [1, 0]
-    assert got["out"] == [25.0, 5.0]
+    """
+    assert after_a_load(tmp_path, code) == [25.0, 5.0]
 
 
 PARALLEL_MODULE = """
@@ -120,9 +130,7 @@ def test_a_parallel_function_loads_without_a_refresh_and_numbas_own_load_as_befo
     # (numba's reload hook for parfors), not the refresh; and only gvsearch's functions
     # load without the refresh: another cached function of the process loads as numba
     # loads it.
-    (tmp_path / "jitmod.py").write_text(PARALLEL_MODULE)
-    env = {"PYTHONPATH": os.pathsep.join([str(tmp_path), *sys.path]),
-           "NUMBA_CACHE_DIR": str(tmp_path / "cache")}  # fmt: skip
+    env = module_env(tmp_path, PARALLEL_MODULE)
     cold = probe(PARALLEL_USE, env)
     warm = probe(PARALLEL_USE, env)
     assert cold["counts"] == {"total": [0, 1], "plain": [0, 1]}
@@ -155,11 +163,7 @@ def test_njit_falls_back_to_numbas_loading(monkeypatch):
 def test_after_a_load_without_refresh_numba_types_function_objects(tmp_path):
     # numba types a WrapperAddressProtocol argument through a module that only the
     # refresh imported; gvsearch's njit imports it, as the refresh of its loads did.
-    (tmp_path / "jitmod.py").write_text(MODULE)
-    env = {"PYTHONPATH": os.pathsep.join([str(tmp_path), *sys.path]),
-           "NUMBA_CACHE_DIR": str(tmp_path / "cache")}  # fmt: skip
-    probe(USE, env)
-    code = USE + textwrap.dedent("""
+    code = """
         import ctypes, numba
         from numba import types
         cos = ctypes.cast(ctypes.CDLL(None).cos, ctypes.c_void_p).value
@@ -170,10 +174,8 @@ def test_after_a_load_without_refresh_numba_types_function_objects(tmp_path):
                 return types.float64(types.float64)
         call = numba.njit(lambda f, x: f(x))
         out = [out, call(Cos(), 0.0)]
-    """)
-    got = probe(code, env)
-    assert got["counts"]["scaled"] == [1, 0]
-    assert got["out"] == [25.0, 1.0]
+    """
+    assert after_a_load(tmp_path, code) == [25.0, 1.0]
 
 
 KERNEL_PASS = f"""
