@@ -178,6 +178,52 @@ def test_after_a_load_without_refresh_numba_types_function_objects(tmp_path):
     assert after_a_load(tmp_path, code) == [25.0, 1.0]
 
 
+DEPENDENT = """
+import numpy as np
+import jitconst
+from jitconst import K
+from gvsearch._jit import njit
+
+@njit(depends=(jitconst,))
+def scaled(x, a):
+    return np.sum(x * a) * K
+"""
+
+
+def test_a_function_compiles_again_when_a_module_it_depends_on_changes(tmp_path):
+    # K's value is in the compiled code: numba's cache, which stamps the function's own
+    # file only, would keep the code made with the old value.
+    const = tmp_path / "jitconst.py"
+    const.write_text("K = 2.0\n")
+    env = module_env(tmp_path, DEPENDENT)
+    assert probe(USE, env)["out"] == 50.0
+    assert probe(USE, env)["counts"]["scaled"] == [1, 0]
+    const.write_text("K = 3.0\n")
+    later = const.stat().st_mtime + 10  # a new time however coarse the file system's
+    os.utime(const, (later, later))
+    changed = probe(USE, env)
+    assert changed["counts"]["scaled"] == [0, 1] and changed["out"] == 75.0
+    assert probe(USE, env)["counts"]["scaled"] == [1, 0]
+
+
+def test_the_kernels_functions_depend_on_the_modules_whose_constants_they_hold():
+    import numba
+
+    from gvsearch.core import _moves_kernel, _numba_kernel, _sensors, _team
+
+    for module, wanted in [
+        (_numba_kernel, {_sensors.__name__, _team.__name__}),
+        (_moves_kernel, {_numba_kernel.__name__, _sensors.__name__, _team.__name__}),
+    ]:
+        found = [
+            v for v in vars(module).values() if isinstance(v, numba.core.dispatcher.Dispatcher)
+        ]
+        assert found
+        for dispatcher in found:
+            stamp = dispatcher._cache._cache_file._source_stamp
+            assert {part[0] for part in stamp[1:]} == wanted, dispatcher
+
+
 KERNEL_PASS = f"""
 import gvsearch as gv
 from gvsearch.core import _numba_kernel as K

@@ -10,11 +10,20 @@ without it, after initializing only numba's runtime (NRT), whose symbols the mac
 code links to (a parallel function's cached code starts numba's threads itself, through
 numba's hook for reloading parallel loops). A function that is not in the cache
 compiles as usual, and numba's compiler refreshes the context itself first.
+
+numba's cache holds a function's code until the function's own file changes, but the
+code also holds the values of the globals it read from other modules (constants such as
+a sensor kind's number, a pipeline class): edited there, they would leave the cached
+code stale in a checkout. ``njit(depends=...)`` names those modules, whose files' times
+and sizes then count in the cache's record of its source (installs rewrite every file,
+so this is for working on gvsearch).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import os
+from collections.abc import Callable, Sequence
+from types import ModuleType
 from typing import Any
 
 import numba
@@ -29,19 +38,28 @@ from numba.core.runtime import rtsys
 __all__ = ["njit"]
 
 
-def njit(**options: Any) -> Callable[[Callable[..., Any]], Any]:
+def njit(
+    *, depends: Sequence[ModuleType] = (), **options: Any
+) -> Callable[[Callable[..., Any]], Any]:
     """``numba.njit(cache=True, **options)``, whose cached code loads without numba's
-    refresh of its target context (see the module's docstring).
+    refresh of its target context, and is recompiled when a module in ``depends``
+    changes (see the module's docstring).
 
     Used as ``@njit(nogil=True)``. Where this numba's cache lacks the private methods
-    relied on (``_load_overload``, ``_guard_against_spurious_io_errors``), or numba's
-    JIT is disabled (``NUMBA_DISABLE_JIT``), the function loads as numba loads it.
+    relied on (``_load_overload``, ``_guard_against_spurious_io_errors``,
+    ``_cache_file._source_stamp``), or numba's JIT is disabled (``NUMBA_DISABLE_JIT``),
+    the function loads as numba loads it.
     """
     jit = numba.njit(cache=True, **options)
+    stamps = tuple(_stamp(m) for m in depends)
 
     def decorate(fn: Callable[..., Any]) -> Any:
         dispatcher = jit(fn)
         cache = getattr(dispatcher, "_cache", None)
+        files = getattr(cache, "_cache_file", None)
+        if stamps and hasattr(files, "_source_stamp"):
+            # What the index records and compares when it is read (IndexDataCacheFile).
+            files._source_stamp = (files._source_stamp, *stamps)  # type: ignore[union-attr]
         load = getattr(cache, "_load_overload", None)
         guard = getattr(cache, "_guard_against_spurious_io_errors", None)
         if load is not None and guard is not None:
@@ -57,3 +75,9 @@ def njit(**options: Any) -> Callable[[Callable[..., Any]], Any]:
         return dispatcher
 
     return decorate
+
+
+def _stamp(module: ModuleType) -> tuple[str, float, int]:
+    # As numba stamps a function's own file.
+    st = os.stat(module.__file__ or "")
+    return module.__name__, st.st_mtime, st.st_size

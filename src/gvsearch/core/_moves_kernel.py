@@ -20,13 +20,17 @@ from numba import types
 # rows that reach below it: such a value is under 1e-304, but a density of 1e300, or a
 # sensor that reaches no cell centre above it, makes it count.
 from .._jit import njit
-from ._numba_kernel import _SPLIT_MIN, _array_type, _inner, _NoSSA
+from . import _numba_kernel
+from ._numba_kernel import _SPLIT_MIN, DEPENDS, _array_type, _inner, _NoSSA
+
+# The kernel's module too: its constant and pipeline classes are in this code.
+_DEPENDS = (_numba_kernel, *DEPENDS)
 
 # exp of a log f below this is 0 (the smallest subnormal is about e^-744.4).
 _EXP_MIN = -760.0
 
 
-@_inner(nogil=True)
+@_inner(nogil=True, depends=_DEPENDS)
 def _row_total(t, n):
     """The sum of ``t[:n]`` (``t`` zero from ``n`` to ``n + 3``) in four running sums, in
     a fixed order: shorter chains of dependent additions than one running sum."""
@@ -39,7 +43,7 @@ def _row_total(t, n):
     return (s0 + s1) + (s2 + s3)
 
 
-@njit(nogil=True, pipeline_class=_NoSSA)
+@njit(depends=_DEPENDS, nogil=True, pipeline_class=_NoSSA)
 def others_best(
     ax, ay, az, phi, mask, has_mask, labels_o, value_o, pos, pa, pb, i, rho, bar, kept,
     row_bar, row_base,
@@ -101,7 +105,7 @@ def others_best(
             row_base[ix * ny + iy] = _row_total(t, nz)
 
 
-@njit(nogil=True, pipeline_class=_NoSSA)
+@njit(depends=_DEPENDS, nogil=True, pipeline_class=_NoSSA)
 def score_moves(ax, ay, az, rho, bar, kept, row_bar, row_base, a, b, reach, cand):
     """Sum over cells of ``rho * f_best`` with the agent of Gaussian parameters ``a, b``
     (log k, alpha) and squared range ``reach`` at each row of ``cand`` (shape

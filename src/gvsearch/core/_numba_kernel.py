@@ -60,8 +60,12 @@ from numba.extending import intrinsic
 from numba.np.arrayobj import populate_array
 
 from .._jit import njit
+from . import _sensors, _team
 from ._sensors import KIND_GAUSSIAN, KIND_QUADRATIC
 from ._team import OUTSIDE, UNREACHED
+
+#: The modules whose constants the compiled code holds (njit's ``depends``).
+DEPENDS = (_sensors, _team)
 
 _NEG_INF = -math.inf
 # Below this log f the value is exp(log f) itself, not the product of its two split
@@ -82,6 +86,7 @@ def _inner(**options: Any) -> Any:
     """
     options.setdefault("error_model", "numpy")
     options.setdefault("pipeline_class", _NoSSA)
+    options.setdefault("depends", DEPENDS)
     return njit(no_cpython_wrapper=True, no_cfunc_wrapper=True, **options)
 
 
@@ -218,7 +223,7 @@ _C13, _C12, _C11, _C10, _C9, _C8, _C7, _C6, _C5, _C4, _C3, _C2 = (
 
 
 # With a wrapper, for the tests to call it from Python.
-@njit(error_model="numpy", pipeline_class=_NoSSA)
+@njit(depends=DEPENDS, error_model="numpy", pipeline_class=_NoSSA)
 def _exp(x):
     """``exp(x)`` for ``-708 <= x <= 709`` within about one ulp, in plain arithmetic that
     vectorizes (``math.exp`` is a scalar call): ``2^n e^r`` with ``n`` the nearest
@@ -1036,7 +1041,7 @@ _call_exps = _through(_exps)
 
 
 # No C wrapper (no_cfunc_wrapper): only Python calls it.
-@njit(nogil=True, no_cfunc_wrapper=True, pipeline_class=_NoSSA)
+@njit(depends=DEPENDS, nogil=True, no_cfunc_wrapper=True, pipeline_class=_NoSSA)
 def _sweep(taken, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h, part_ha, leaves):
     """Sweep chunks of ``n_chunks`` until none is left, chunk ``c`` the ``c``-th of
     ``n_chunks`` runs of consecutive blocks as equal as can be: the next chunk is the
@@ -1570,7 +1575,9 @@ def fused_pass_serial(geom, team, fields, flags, sums, dv, out):
 
 # Called from Python once a pass, after the sweep: in one compiled loop, not the dozen
 # numpy operations on arrays of a few agents that took a fifth of a pass on 100² cells.
-@njit(nogil=True, no_cfunc_wrapper=True, error_model="numpy", pipeline_class=_NoSSA)
+@njit(
+    depends=DEPENDS, nogil=True, no_cfunc_wrapper=True, error_model="numpy", pipeline_class=_NoSSA
+)
 def _finish(part_s0, part_s1, part_h, part_ha, pos, dv, out):
     """The chunks' partial sums of a pass added up and turned into what it reports:
     :func:`gvsearch.core._reference.finish` (the reference) for sums in chunks.
