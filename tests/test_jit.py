@@ -6,6 +6,7 @@ import os
 import subprocess
 import sys
 import textwrap
+import types
 from pathlib import Path
 
 import numpy as np
@@ -153,6 +154,11 @@ def test_njit_falls_back_to_numbas_loading(monkeypatch):
         return x + 1
 
     assert "load_overload" in vars(njit()(f)._cache)
+    # A dependency without a file of its own (zipped, frozen) counts as unchanged.
+    zipped = types.ModuleType("zipped")
+    zipped.__file__ = "/nowhere/app.zip/zipped.py"
+    stamp = njit(depends=(zipped,))(f)._cache._cache_file._source_stamp
+    assert stamp[1:] == (("zipped", None, None),)
     assert "load_overload" not in vars(numba.njit(cache=True)(f)._cache)
     monkeypatch.delattr(numba.core.caching.Cache, "_load_overload")
     assert "load_overload" not in vars(njit()(f)._cache)

@@ -77,7 +77,11 @@ def njit(
     return decorate
 
 
-def _stamp(module: ModuleType) -> tuple[str, float, int]:
-    # As numba stamps a function's own file.
-    st = os.stat(module.__file__ or "")
+def _stamp(module: ModuleType) -> tuple[str, float | None, int | None]:
+    # As numba stamps a function's own file; a module with no file of its own (in a zip
+    # archive, a frozen application) counts as unchanged.
+    try:
+        st = os.stat(module.__file__ or "")
+    except OSError:
+        return module.__name__, None, None
     return module.__name__, st.st_mtime, st.st_size
