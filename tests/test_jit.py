@@ -158,7 +158,7 @@ def test_njit_falls_back_to_numbas_loading(monkeypatch):
     zipped = types.ModuleType("zipped")
     zipped.__file__ = "/nowhere/app.zip/zipped.py"
     stamp = njit(depends=(zipped,))(f)._cache._cache_file._source_stamp
-    assert stamp[1:] == (("zipped", None, None),)
+    assert stamp[1:] == (("zipped", None),)
     assert "load_overload" not in vars(numba.njit(cache=True)(f)._cache)
     monkeypatch.delattr(numba.core.caching.Cache, "_load_overload")
     assert "load_overload" not in vars(njit()(f)._cache)
@@ -204,9 +204,13 @@ def test_a_function_compiles_again_when_a_module_it_depends_on_changes(tmp_path)
     env = module_env(tmp_path, DEPENDENT)
     assert probe(USE, env)["out"] == 50.0
     assert probe(USE, env)["counts"]["scaled"] == [1, 0]
+    # Touched, not changed: the cached code serves.
+    st = const.stat()
+    os.utime(const, ns=(st.st_atime_ns, st.st_mtime_ns + 10**10))
+    assert probe(USE, env)["counts"]["scaled"] == [1, 0]
+    # Changed with its size and time kept (cp -p, tar): compiled again.
     const.write_text("K = 3.0\n")
-    later = const.stat().st_mtime + 10  # a new time however coarse the file system's
-    os.utime(const, (later, later))
+    os.utime(const, ns=(st.st_atime_ns, st.st_mtime_ns))
     changed = probe(USE, env)
     assert changed["counts"]["scaled"] == [0, 1] and changed["out"] == 75.0
     assert probe(USE, env)["counts"]["scaled"] == [1, 0]

@@ -14,13 +14,14 @@ compiles as usual, and numba's compiler refreshes the context itself first.
 numba's cache holds a function's code until the function's own file changes, but the
 code also holds the values of the globals it read from other modules (constants such as
 a sensor kind's number, a pipeline class): edited there, they would leave the cached
-code stale in a checkout. ``njit(depends=...)`` names those modules, whose files' times
-and sizes then count in the cache's record of its source (installs rewrite every file,
-so this is for working on gvsearch).
+code stale in a checkout. ``njit(depends=...)`` names those modules, whose files'
+contents (their hashes) then count in the cache's record of its source.
 """
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import os
 from collections.abc import Callable, Sequence
 from types import ModuleType
@@ -77,11 +78,21 @@ def njit(
     return decorate
 
 
-def _stamp(module: ModuleType) -> tuple[str, float | None, int | None]:
-    # As numba stamps a function's own file; a module with no file of its own (in a zip
-    # archive, a frozen application) counts as unchanged.
+def _stamp(module: ModuleType) -> tuple[str, str | None]:
+    # The hash of the file's contents, as numba stamps a function's own file: a file
+    # touched but not changed (a checkout back and forth) keeps its code, one changed
+    # with its time kept (cp -p, tar) does not. A module with no file of its own (in a
+    # zip archive, a frozen application) counts as unchanged.
+    path = module.__file__ or ""
     try:
-        st = os.stat(module.__file__ or "")
+        st = os.stat(path)
+        return module.__name__, _file_hash(path, st.st_mtime_ns, st.st_size)
     except OSError:
-        return module.__name__, None, None
-    return module.__name__, st.st_mtime, st.st_size
+        return module.__name__, None
+
+
+@functools.cache
+def _file_hash(path: str, mtime_ns: int, size: int) -> str:
+    # Once per file and version of it in a process: each compiled function stamps it.
+    with open(path, "rb") as fh:
+        return hashlib.sha256(fh.read()).hexdigest()
