@@ -269,9 +269,8 @@ def test_with_numbas_jit_disabled_a_run_falls_back_to_the_reference(tmp_path):
         cmd, capture_output=True, text=True, env={**os.environ, "NUMBA_DISABLE_JIT": "1"}
     )
     assert proc.returncode == 0, proc.stderr
-    assert "numba's JIT is disabled (NUMBA_DISABLE_JIT); using the numpy reference" in (
-        proc.stderr
-    )
+    assert "numba's JIT is disabled (NUMBA_DISABLE_JIT)" in proc.stderr
+    assert "tens of times slower; using the numpy reference" in proc.stderr
     import gvsearch as gv
 
     ref = gv.run(EXAMPLE, backend="numpy")

@@ -91,7 +91,10 @@ def _numba_importable() -> bool:
             # which it cannot call through their addresses.
             _numba_ok = not getattr(numba.config, "DISABLE_JIT", False)
             if not _numba_ok:
-                _numba_why = "numba's JIT is disabled (NUMBA_DISABLE_JIT)"
+                _numba_why = (
+                    "numba's JIT is disabled (NUMBA_DISABLE_JIT): passes, and the greedy "
+                    "baseline's scores of its moves, run tens of times slower"
+                )
     return _numba_ok
 
 
