@@ -1,5 +1,6 @@
 """The benchmark code runs and judges its targets (no timing is asserted anywhere)."""
 
+import pytest
 from typer.testing import CliRunner
 
 from gvsearch.bench import (
@@ -11,6 +12,7 @@ from gvsearch.bench import (
     format_row,
     load_warning,
     machine,
+    median_row,
     run_benchmarks,
     speed_warning,
 )
@@ -85,3 +87,48 @@ def test_the_bench_command_prints_its_calibration_around_the_table(monkeypatch):
     assert lines[table - 3] == "calibration (a fixed workload): 10.00 ms"
     assert lines[table + 1] == "calibration after the table: 14.00 ms"
     assert "speed changed during the bench" in r.output and "+40%" in r.output
+
+
+def test_rounds_are_judged_by_the_median_of_their_medians():
+    runs = [
+        BenchRow("a", t, "numpy", b, Target("speedup", 9.0))
+        for t, b in ((3.0, 30.0), (1.0, 10.0), (2.0, 25.0))
+    ]
+    row = median_row(runs)
+    assert (row.median_ms, row.baseline_ms, row.ratio) == (2.0, 25.0, 12.5) and row.passed
+    assert row.case == "a (3 rounds: 1.00-3.00 ms)" and row.baseline == "numpy"
+    # A round without its baseline (the quick mode's) leaves the ratio blank.
+    runs[1] = BenchRow("a", 1.0, "numpy", None, Target("speedup", 9.0))
+    assert median_row(runs).ratio is None and median_row(runs).passed is None
+    slow = median_row([BenchRow("b", t, target=Target("ms", 5.0)) for t in (4.0, 6.0, 7.0)])
+    assert slow.median_ms == 6.0 and slow.passed is False
+
+
+def test_quick_benchmarks_in_rounds_report_each_round_and_their_medians(monkeypatch):
+    import gvsearch.bench._bench as bench
+
+    times = iter(range(1, 100))
+
+    def case(s):
+        return BenchRow("case", float(next(times)), target=Target("ms", 2.5))
+
+    # Stand-in cases: the rounds' bookkeeping, not the kernel, is under test here.
+    names = ("bench_quadratic", "bench_large_2d", "bench_masked", "bench_3d", "bench_small")
+    for name in (*names, "bench_lloyd"):
+        monkeypatch.setattr(bench, name, case)
+    lines = []
+    rows = run_benchmarks(repeat=1, quick=True, rounds=3, report=lines.append)
+    assert lines[0] == "| *round 1 of 3* | | | | | | |" and lines[7].startswith("| *round 2")
+    assert lines[21] == "| *median of the 3 rounds* | | | | | | |" and len(lines) == 28
+    assert all(line.count("|") == 8 for line in lines)
+    # Case i took i, i + 6 and i + 12 ms: its median is i + 6, a FAIL against 2.5 ms.
+    assert [r.median_ms for r in rows] == [7.0, 8.0, 9.0, 10.0, 11.0, 12.0]
+    assert rows[0].case == "case (3 rounds: 1.00-13.00 ms)" and rows[0].passed is False
+    for bad in (0, 1.5, True):
+        with pytest.raises(ValueError, match="rounds must be a positive integer"):
+            run_benchmarks(quick=True, rounds=bad, report=lines.append)
+
+
+def test_the_bench_command_refuses_zero_rounds():
+    r = CliRunner().invoke(app, ["bench", "--quick", "--rounds", "0"])
+    assert r.exit_code == 2 and "--rounds" in r.output

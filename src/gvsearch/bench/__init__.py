@@ -9,6 +9,7 @@ from ._bench import (
     format_row,
     load_warning,
     machine,
+    median_row,
     run_benchmarks,
     speed_warning,
 )
@@ -22,6 +23,7 @@ __all__ = [
     "format_row",
     "load_warning",
     "machine",
+    "median_row",
     "run_benchmarks",
     "speed_warning",
 ]

@@ -35,6 +35,7 @@ __all__ = [
     "format_row",
     "load_warning",
     "machine",
+    "median_row",
     "run_benchmarks",
 ]
 
@@ -412,6 +413,7 @@ def run_benchmarks(
     repeat: int = 15,
     quick: bool = False,
     example: Path | None = None,
+    rounds: int = 1,
     report: Callable[[str], None] = print,
 ) -> list[BenchRow]:
     """Run every case at the targets' sizes and return the rows.
@@ -420,11 +422,22 @@ def run_benchmarks(
     that take seconds (the numpy reference on a million cells, scikit-learn), so their
     speed-ups are left blank; the whole-run rows come only with ``example``.
 
+    ``rounds`` above 1 runs the kernel's cases that many times, one round after
+    another, reports each round's rows and then, for each case, the median of the
+    rounds' medians and of their baselines (:func:`median_row`), which the returned
+    rows are: on a shared machine, whose speed changes within minutes, one round
+    judges the minutes it ran in. The whole-run rows (each already the median of
+    three runs) come once, after the rounds.
+
     Raises
     ------
     ScenarioError
         If ``example`` is not a valid scenario file, before any benchmark runs.
+    ValueError
+        If ``rounds`` is not a positive integer.
     """
+    if isinstance(rounds, bool) or int(rounds) != rounds or rounds < 1:
+        raise ValueError(f"rounds must be a positive integer, got {rounds!r}")
     if example is not None:
         from ..scenarios._scenario import load_scenario
 
@@ -443,16 +456,45 @@ def run_benchmarks(
         # scikit-learn last: its own OpenMP runtime's threads linger and slow what follows.
         bench_lloyd,
     )
-    rows = []
-    for case in cases:
-        row = case(s)
-        rows.append(row)
-        report(format_row(row))
+    by_case: list[list[BenchRow]] = [[] for _ in cases]
+    for r in range(rounds):
+        if rounds > 1:
+            report(_marker(f"round {r + 1} of {rounds}"))
+        for runs, case in zip(by_case, cases, strict=True):
+            runs.append(case(s))
+            report(format_row(runs[-1]))
+    rows = [runs[0] if rounds == 1 else median_row(runs) for runs in by_case]
+    if rounds > 1:
+        report(_marker(f"median of the {rounds} rounds"))
+        for row in rows:
+            report(format_row(row))
     if example is not None:
         for row in bench_startup(example, repeat=1 if quick else 3):
             rows.append(row)
             report(format_row(row))
     return rows
+
+
+def median_row(runs: Sequence[BenchRow]) -> BenchRow:
+    """One case's rows of several rounds as one: the median of their medians and of
+    their baselines (none where a round had none), judged against the target; the case
+    says over how many rounds and the range of gvsearch's medians."""
+    times = [r.median_ms for r in runs]
+    bases = [r.baseline_ms for r in runs]
+    first = runs[0]
+    spread = f"{len(runs)} rounds: {_ms(min(times))}-{_ms(max(times))} ms"
+    return BenchRow(
+        f"{first.case} ({spread})",
+        float(np.median(times)),
+        first.baseline,
+        None if any(b is None for b in bases) else float(np.median(bases)),  # type: ignore[arg-type]
+        first.target,
+    )
+
+
+def _marker(text: str) -> str:
+    # A row of the table that says what the rows below it are.
+    return f"| *{text}* | | | | | | |"
 
 
 def _ms(value: float) -> str:

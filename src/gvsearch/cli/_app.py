@@ -734,6 +734,14 @@ def bench(
     startup: Annotated[
         Path | None, typer.Option(help="Also time cold and warm `gvsearch run` on this file.")
     ] = None,
+    rounds: Annotated[
+        int,
+        typer.Option(
+            help="Run the kernel's cases this many times, one round after another, and "
+            "judge each target by the median of the rounds' medians.",
+            min=1,
+        ),
+    ] = 1,
 ) -> None:
     """Time the partition kernel against its targets, the numpy reference and
     scikit-learn's Lloyd step (install the `bench` extra for it), and print a table of
@@ -741,7 +749,9 @@ def bench(
 
     The calibration printed before and after the table is the time of a fixed workload
     (numpy and Python): divide two benches' times by their calibrations to compare them
-    across machines or hours; a warning says when it changed during the bench."""
+    across machines or hours; a warning says when it changed during the bench. On a
+    shared machine, whose speed changes within minutes, --rounds 3 judges the targets
+    by the median of three rounds, and shows each round's rows and their range."""
     from ..bench._bench import (
         TABLE_HEADER,
         calibration_ms,
@@ -766,7 +776,7 @@ def bench(
     before = calibration_ms()
     typer.echo(f"calibration (a fixed workload): {before:.2f} ms")
     typer.echo(TABLE_HEADER)
-    run_benchmarks(repeat=repeat, quick=quick, example=startup, report=typer.echo)
+    run_benchmarks(repeat=repeat, quick=quick, example=startup, rounds=rounds, report=typer.echo)
     after = calibration_ms()
     typer.echo(f"calibration after the table: {after:.2f} ms")
     warning = speed_warning(before, after)
