@@ -19,9 +19,8 @@ from numba import types
 # split factors (whose in-row factor may underflow there). So does score_moves, in the
 # rows that reach below it: such a value is under 1e-304, but a density of 1e300, or a
 # sensor that reaches no cell centre above it, makes it count.
-from .._jit import njit
 from . import _numba_kernel
-from ._numba_kernel import _SPLIT_MIN, DEPENDS, _array_type, _inner, _NoSSA
+from ._numba_kernel import _SPLIT_MIN, DEPENDS, _array_type, _inner, _jit
 
 # The kernel's module too: its constant and pipeline classes are in this code.
 _DEPENDS = (_numba_kernel, *DEPENDS)
@@ -43,7 +42,7 @@ def _row_total(t, n):
     return (s0 + s1) + (s2 + s3)
 
 
-@njit(depends=_DEPENDS, nogil=True, pipeline_class=_NoSSA)
+@_jit(depends=_DEPENDS, nogil=True)
 def others_best(
     ax, ay, az, phi, mask, has_mask, labels_o, value_o, pos, pa, pb, i, rho, bar, kept,
     row_bar, row_base,
@@ -105,7 +104,7 @@ def others_best(
             row_base[ix * ny + iy] = _row_total(t, nz)
 
 
-@njit(depends=_DEPENDS, nogil=True, pipeline_class=_NoSSA)
+@_jit(depends=_DEPENDS, nogil=True)
 def score_moves(ax, ay, az, rho, bar, kept, row_bar, row_base, a, b, reach, cand):
     """Sum over cells of ``rho * f_best`` with the agent of Gaussian parameters ``a, b``
     (log k, alpha) and squared range ``reach`` at each row of ``cand`` (shape

@@ -74,20 +74,26 @@ _NEG_INF = -math.inf
 _SPLIT_MIN = -700.0
 
 
+def _jit(**options: Any) -> Any:
+    """gvsearch's ``njit`` for every compiled function of the kernels: without numba's
+    SSA pass (:class:`_NoSSA`), and recompiled when a module whose constants the code
+    holds changes (:data:`DEPENDS`, unless ``depends`` says otherwise)."""
+    options.setdefault("pipeline_class", _NoSSA)
+    options.setdefault("depends", DEPENDS)
+    return njit(**options)
+
+
 def _inner(**options: Any) -> Any:
-    """``numba.njit`` for the functions that only compiled code calls: without the
+    """:func:`_jit` for the functions that only compiled code calls: without the
     wrappers that let Python and C call them, each compiles in about two thirds of the
     time (1 s of a machine's first run). numba's type hints omit these two options.
 
     All with numpy's error model (see _axis_upper), even those that do not divide, and
-    without SSA (:class:`_NoSSA`): numba compiles an overload such as ``max`` once for
-    each set of compiler options that calls it, so fewer distinct sets are fewer
-    compilations.
+    without SSA: numba compiles an overload such as ``max`` once for each set of
+    compiler options that calls it, so fewer distinct sets are fewer compilations.
     """
     options.setdefault("error_model", "numpy")
-    options.setdefault("pipeline_class", _NoSSA)
-    options.setdefault("depends", DEPENDS)
-    return njit(no_cpython_wrapper=True, no_cfunc_wrapper=True, **options)
+    return _jit(no_cpython_wrapper=True, no_cfunc_wrapper=True, **options)
 
 
 class _NoSSA(numba.core.compiler.Compiler):
@@ -223,7 +229,7 @@ _C13, _C12, _C11, _C10, _C9, _C8, _C7, _C6, _C5, _C4, _C3, _C2 = (
 
 
 # With a wrapper, for the tests to call it from Python.
-@njit(depends=DEPENDS, error_model="numpy", pipeline_class=_NoSSA)
+@_jit(error_model="numpy")
 def _exp(x):
     """``exp(x)`` for ``-708 <= x <= 709`` within about one ulp, in plain arithmetic that
     vectorizes (``math.exp`` is a scalar call): ``2^n e^r`` with ``n`` the nearest
@@ -1041,7 +1047,7 @@ _call_exps = _through(_exps)
 
 
 # No C wrapper (no_cfunc_wrapper): only Python calls it.
-@njit(depends=DEPENDS, nogil=True, no_cfunc_wrapper=True, pipeline_class=_NoSSA)
+@_jit(nogil=True, no_cfunc_wrapper=True)
 def _sweep(taken, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h, part_ha, leaves):
     """Sweep chunks of ``n_chunks`` until none is left, chunk ``c`` the ``c``-th of
     ``n_chunks`` runs of consecutive blocks as equal as can be: the next chunk is the
@@ -1575,9 +1581,7 @@ def fused_pass_serial(geom, team, fields, flags, sums, dv, out):
 
 # Called from Python once a pass, after the sweep: in one compiled loop, not the dozen
 # numpy operations on arrays of a few agents that took a fifth of a pass on 100² cells.
-@njit(
-    depends=DEPENDS, nogil=True, no_cfunc_wrapper=True, error_model="numpy", pipeline_class=_NoSSA
-)
+@_jit(nogil=True, no_cfunc_wrapper=True, error_model="numpy")
 def _finish(part_s0, part_s1, part_h, part_ha, pos, dv, out):
     """The chunks' partial sums of a pass added up and turned into what it reports:
     :func:`gvsearch.core._reference.finish` (the reference) for sums in chunks.
