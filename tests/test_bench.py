@@ -91,11 +91,14 @@ def test_the_bench_command_prints_its_calibration_around_the_table(monkeypatch):
 
 def test_rounds_are_judged_by_the_median_of_their_medians():
     runs = [
-        BenchRow("a", t, "numpy", b, Target("speedup", 9.0))
+        BenchRow("a", t, "numpy", b, Target("speedup", 11.0))
         for t, b in ((3.0, 30.0), (1.0, 10.0), (2.0, 25.0))
     ]
     row = median_row(runs)
-    assert (row.median_ms, row.baseline_ms, row.ratio) == (2.0, 25.0, 12.5) and row.passed
+    # The speed-up is the median of the rounds' (10, 10, 12.5), not 25 / 2 = 12.5 from
+    # the medians of different rounds, which would pass.
+    assert (row.median_ms, row.baseline_ms, row.ratio) == (2.0, 25.0, 10.0)
+    assert row.passed is False and "10.0x" in format_row(row)
     assert row.case == "a (3 rounds: 1.00-3.00 ms)" and row.baseline == "numpy"
     # A round without its baseline (the quick mode's) leaves the ratio blank.
     runs[1] = BenchRow("a", 1.0, "numpy", None, Target("speedup", 9.0))

@@ -71,10 +71,13 @@ class BenchRow:
     baseline: str = "-"
     baseline_ms: float | None = None
     target: Target | None = None
+    speedup: float | None = None  # where it is not baseline_ms / median_ms (see median_row)
 
     @property
     def ratio(self) -> float | None:
         """Speed-up: baseline time over gvsearch's."""
+        if self.speedup is not None:
+            return self.speedup
         return None if self.baseline_ms is None else self.baseline_ms / self.median_ms
 
     @property
@@ -476,19 +479,27 @@ def run_benchmarks(
 
 
 def median_row(runs: Sequence[BenchRow]) -> BenchRow:
-    """One case's rows of several rounds as one: the median of their medians and of
-    their baselines (none where a round had none), judged against the target; the case
-    says over how many rounds and the range of gvsearch's medians."""
+    """One case's rows of several rounds as one: the median of their medians, of
+    their baselines and of their speed-ups (none where a round had no baseline), judged
+    against the target; the case says over how many rounds and the range of gvsearch's
+    medians.
+
+    The speed-up is the median of the rounds' own, not the ratio of the two medians: a
+    round times its case and baseline in the same minutes, and the two medians may come
+    from rounds whose machine ran at different speeds."""
     times = [r.median_ms for r in runs]
     bases = [r.baseline_ms for r in runs]
+    ratios = [r.ratio for r in runs]
     first = runs[0]
     spread = f"{len(runs)} rounds: {_ms(min(times))}-{_ms(max(times))} ms"
+    complete = all(b is not None for b in bases)
     return BenchRow(
         f"{first.case} ({spread})",
         float(np.median(times)),
         first.baseline,
-        None if any(b is None for b in bases) else float(np.median(bases)),  # type: ignore[arg-type]
+        float(np.median(bases)) if complete else None,  # type: ignore[arg-type]
         first.target,
+        float(np.median(ratios)) if complete else None,  # type: ignore[arg-type]
     )
 
 

@@ -738,7 +738,8 @@ def bench(
         int,
         typer.Option(
             help="Run the kernel's cases this many times, one round after another, and "
-            "judge each target by the median of the rounds' medians.",
+            "judge each target by the median of the rounds' medians (a speed-up target "
+            "by the median of the rounds' speed-ups).",
             min=1,
         ),
     ] = 1,
