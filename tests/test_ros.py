@@ -67,6 +67,17 @@ def _instant(state_dir, i):
         return json.loads(str(data["meta"]))["t"]
 
 
+def _one_robot(folder):
+    # Case 1's first robot alone, on a coarser grid.
+    scenario = folder / "one.toml"
+    text = CASE1.read_text().replace("cells = [200, 200]", "cells = [40, 40]")
+    first = text.index("[[agents]]")
+    rest = text.index("[[agents]]", first + 1)
+    strategy = text.index("[strategy]")
+    scenario.write_text(text[:rest] + text[strategy:])
+    return scenario
+
+
 def test_case1_one_process_per_robot_equals_the_in_process_run(tmp_path):
     sc = gv.load_scenario(CASE1)
     procs = [_node(CASE1, i, tmp_path, "--max-time", "4", "--timeout", "30") for i in range(4)]
@@ -133,12 +144,7 @@ def test_external_mode_drives_a_vehicle_through_cmd_vel(tmp_path, monkeypatch):
     from geometry_msgs.msg import PoseStamped, Twist
     from rclpy.executors import SingleThreadedExecutor
 
-    scenario = tmp_path / "one.toml"
-    text = CASE1.read_text().replace("cells = [200, 200]", "cells = [40, 40]")
-    first = text.index("[[agents]]")
-    rest = text.index("[[agents]]", first + 1)
-    strategy = text.index("[strategy]")
-    scenario.write_text(text[:rest] + text[strategy:])
+    scenario = _one_robot(tmp_path)
     for key, value in _env().items():
         if key.startswith("ROS_"):
             monkeypatch.setenv(key, value)  # the fake vehicle in this process, too
@@ -174,3 +180,30 @@ def test_external_mode_drives_a_vehicle_through_cmd_vel(tmp_path, monkeypatch):
     # Each instant's position is the vehicle's reported pose, not the commanded one.
     expect = np.cumsum([[1.0, 1.0], *(0.5 * u for u in state["cmds"])], axis=0)
     np.testing.assert_allclose(moved, expect, atol=1e-12)
+
+
+_HANGING_TEARDOWN = """
+import re, sys
+from pathlib import Path
+from gvsearch.ros import _node
+from gvsearch.scenarios._scenario import load_scenario
+
+def hang(self):
+    # Holds Python's lock for hours, as Fast DDS's teardown once did: no Python
+    # thread runs again, only faulthandler's C-level timer.
+    re.match(r"(a+)+$", "a" * 64 + "b")
+
+_node.RobotNode.destroy = hang
+config = _node.NodeConfig(state_dir=Path(sys.argv[2]), max_time=2, teardown=1.0)
+_node.run_robots(load_scenario(Path(sys.argv[1])), [0], config)
+"""
+
+
+def test_a_hanging_teardown_ends_the_process_with_its_tracebacks(tmp_path):
+    scenario = _one_robot(tmp_path)
+    cmd = [sys.executable, "-c", _HANGING_TEARDOWN, str(scenario), str(tmp_path)]
+    done = subprocess.run(cmd, env=_env(), capture_output=True, text=True, timeout=120)
+    assert done.returncode == 1, done.stderr
+    assert "Timeout (0:00:01)!" in done.stderr and "in hang" in done.stderr
+    # The track was saved before the teardown began.
+    assert _track(tmp_path, 0)["times"][-1] == 2

@@ -829,6 +829,15 @@ def ros2(
     period: Annotated[
         float, typer.Option(help="Wall-clock seconds each time instant lasts at least.", min=0)
     ] = 0.0,
+    teardown_timeout: Annotated[
+        float,
+        typer.Option(
+            help="Seconds the ROS teardown may take once every track is saved; past "
+            "them the process ends with status 1 and its threads' tracebacks (a Fast DDS "
+            "teardown that hangs).",
+            min=0,
+        ),
+    ] = 60.0,
 ) -> None:
     """Run robots of SCENARIO as ROS 2 nodes, one per robot, namespaced `/robot_<i>/`.
 
@@ -851,7 +860,12 @@ def ros2(
     if bad:
         _fail(f"--robots {bad} are not robots of {scenario} (0..{n - 1})", code=2)
     config = NodeConfig(
-        state_dir=state_dir, timeout=timeout, external=external, max_time=max_time, period=period
+        state_dir=state_dir,
+        timeout=timeout,
+        external=external,
+        max_time=max_time,
+        period=period,
+        teardown=teardown_timeout,
     )
     try:
         tracks = run_robots(sc, chosen, config)

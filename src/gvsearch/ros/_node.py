@@ -21,6 +21,7 @@ peers have reached.
 
 from __future__ import annotations
 
+import faulthandler
 import json
 import threading
 import time as _time
@@ -62,6 +63,14 @@ class NodeConfig:
     startup : float, default 30.0
         Seconds to wait at the first instant for peers never heard yet (processes
         start at different times).
+    teardown : float, optional
+        Seconds the nodes' ROS teardown (rclpy's ``destroy_node``, Fast DDS deleting
+        its participant) may take once every track is saved. Past them the process
+        ends at once with exit status 1, writing every thread's traceback to stderr
+        (:func:`faulthandler.dump_traceback_later`, which also replaces any such timer
+        of the caller's): Fast DDS's teardown has been seen to spin forever, holding
+        Python's lock, so nothing but that C-level timer can end it. None (the
+        default) waits as long as it takes; ``gvsearch ros2`` sets 60 s.
     """
 
     state_dir: Path
@@ -71,6 +80,7 @@ class NodeConfig:
     resend: float = 0.2
     period: float = 0.0
     startup: float = 30.0
+    teardown: float | None = None
 
 
 @dataclass
@@ -418,10 +428,16 @@ def run_robots(scenario: Scenario, robots: list[int], config: NodeConfig) -> dic
         for th in threads:
             th.join()
     finally:
-        for n in nodes:
-            n.destroy()
-        if own_context:
-            ros.rclpy.try_shutdown()
+        if config.teardown is not None:
+            faulthandler.dump_traceback_later(config.teardown, exit=True)
+        try:
+            for n in nodes:
+                n.destroy()
+            if own_context:
+                ros.rclpy.try_shutdown()
+        finally:
+            if config.teardown is not None:
+                faulthandler.cancel_dump_traceback_later()
     if errors:
         raise errors[0]
     return tracks
