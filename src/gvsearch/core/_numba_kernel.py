@@ -727,53 +727,94 @@ def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, checked, qx, qy, az, b
             nr == 3
             and not masked
             and not do_search
-            and c_mode[first] == _QUADRATIC
-            and c_mode[first + 1] == _QUADRATIC
-            and c_mode[first + 2] == _QUADRATIC
+            and c_mode[first] == c_mode[first + 1]
+            and c_mode[first] == c_mode[first + 2]
+            and (c_mode[first] == _QUADRATIC or c_mode[first] == _SPLIT)
         ):
-            # Three quadratic candidates, no search and no cells to test against the
-            # mask (standard Voronoi, a third of the rows of a Lloyd step of 1000
-            # centres): as the two below, in one loop, where the general path makes
-            # seven passes over the row. Only a strictly better score replaces the
-            # best, so ties go to the lowest index.
-            # Not for Gaussian sensors too, as the two below are: with their split
-            # factors selected in, the loop made the Lloyd step 4-5 % slower, for 1-4 %
-            # less time with 1000 Gaussian agents.
+            # Three candidates in one mode, all quadratic or all Gaussian in log space,
+            # no search and no cells to test against the mask (a third of the rows of a
+            # Lloyd step of 1000 centres, a quarter of 1000 Gaussian agents'): as
+            # the two below, in one loop, where the general path makes seven passes over
+            # the row. Only a strictly better score replaces the best, so ties go to
+            # the lowest index. A loop for each mode: the Gaussian split factors
+            # selected into one loop made the Lloyd step 4-5 % slower.
+            split = c_mode[first] == _SPLIT
             j0, j1, j2 = c_agent[first], c_agent[first + 1], c_agent[first + 2]
             cz0, bs0, rm0 = pos[j0, 2], c_base[first], r2max[j0]
             cz1, bs1, rm1 = pos[j1, 2], c_base[first + 1], r2max[j1]
             cz2, bs2, rm2 = pos[j2, 2], c_base[first + 2], r2max[j2]
             t0 = t1 = t2 = u0 = u1 = u2 = h0 = h1 = h2 = 0.0  # weights, moments, shares
-            for i in range(n):
-                k = np.uint64(i)
-                z = az[uz0 + k]
-                d0, r20, reached0 = _cell(z, cz0, bs0, rm0)
-                d1, r21, reached1 = _cell(z, cz1, bs1, rm1)
-                d2, r22, reached2 = _cell(z, cz2, bs2, rm2)
-                sc0 = -r20 if reached0 else _NEG_INF
-                sc1 = -r21 if reached1 else _NEG_INF
-                sc2 = -r22 if reached2 else _NEG_INF
-                one = sc1 > sc0  # so where the first is not reached and it is
-                two = sc2 > (sc1 if one else sc0)
-                own1 = one & ~two
-                own0 = reached0 & ~one & ~two
-                f = sc2 if two else (sc1 if own1 else (sc0 if own0 else 0.0))
-                labels[lo + k] = _label(j2 if two else (j1 if one else j0), own0 | one | two, True)
-                value[lo + k] = f
-                rho = phi[po + k]
-                rem = rho * f
-                v0 = rho if own0 else 0.0
-                v1 = rho if own1 else 0.0
-                v2 = rho if two else 0.0
-                t0 += v0
-                t1 += v1
-                t2 += v2
-                u0 += v0 * d0
-                u1 += v1 * d1
-                u2 += v2 * d2
-                h0 += rem if own0 else 0.0
-                h1 += rem if own1 else 0.0
-                h2 += rem if two else 0.0
+            if split:
+                e0, e1, e2 = c_eb[first], c_eb[first + 1], c_eb[first + 2]
+                am0, bm0, am1, bm1, am2, bm2 = pa[j0], pb[j0], pa[j1], pb[j1], pa[j2], pb[j2]
+                for i in range(n):
+                    k = np.uint64(i)
+                    z = az[uz0 + k]
+                    d0, r20, reached0 = _cell(z, cz0, bs0, rm0)
+                    d1, r21, reached1 = _cell(z, cz1, bs1, rm1)
+                    d2, r22, reached2 = _cell(z, cz2, bs2, rm2)
+                    sc0 = am0 - bm0 * r20 if reached0 else _NEG_INF
+                    sc1 = am1 - bm1 * r21 if reached1 else _NEG_INF
+                    sc2 = am2 - bm2 * r22 if reached2 else _NEG_INF
+                    one = sc1 > sc0  # so where the first is not reached and it is
+                    two = sc2 > (sc1 if one else sc0)
+                    own1 = one & ~two
+                    own0 = reached0 & ~one & ~two
+                    f0 = e0 * erow[j0, ez + k]
+                    f1 = e1 * erow[j1, ez + k]
+                    f2 = e2 * erow[j2, ez + k]
+                    f = f2 if two else (f1 if own1 else (f0 if own0 else 0.0))
+                    labels[lo + k] = _label(
+                        j2 if two else (j1 if one else j0), own0 | one | two, True
+                    )
+                    value[lo + k] = f
+                    # Without a search a cell's weight rho * f is also what a search
+                    # would remove: the shares are the weights' sums, six sums, not nine
+                    # (with nine, spilled, the loop took almost twice as long to compile).
+                    v = phi[po + k] * f
+                    v0 = v if own0 else 0.0
+                    v1 = v if own1 else 0.0
+                    v2 = v if two else 0.0
+                    t0 += v0
+                    t1 += v1
+                    t2 += v2
+                    u0 += v0 * d0
+                    u1 += v1 * d1
+                    u2 += v2 * d2
+                h0, h1, h2 = t0, t1, t2
+            else:
+                for i in range(n):
+                    k = np.uint64(i)
+                    z = az[uz0 + k]
+                    d0, r20, reached0 = _cell(z, cz0, bs0, rm0)
+                    d1, r21, reached1 = _cell(z, cz1, bs1, rm1)
+                    d2, r22, reached2 = _cell(z, cz2, bs2, rm2)
+                    sc0 = -r20 if reached0 else _NEG_INF
+                    sc1 = -r21 if reached1 else _NEG_INF
+                    sc2 = -r22 if reached2 else _NEG_INF
+                    one = sc1 > sc0  # so where the first is not reached and it is
+                    two = sc2 > (sc1 if one else sc0)
+                    own1 = one & ~two
+                    own0 = reached0 & ~one & ~two
+                    f = sc2 if two else (sc1 if own1 else (sc0 if own0 else 0.0))
+                    labels[lo + k] = _label(
+                        j2 if two else (j1 if one else j0), own0 | one | two, True
+                    )
+                    value[lo + k] = f
+                    rho = phi[po + k]
+                    rem = rho * f
+                    v0 = rho if own0 else 0.0
+                    v1 = rho if own1 else 0.0
+                    v2 = rho if two else 0.0
+                    t0 += v0
+                    t1 += v1
+                    t2 += v2
+                    u0 += v0 * d0
+                    u1 += v1 * d1
+                    u2 += v2 * d2
+                    h0 += rem if own0 else 0.0
+                    h1 += rem if own1 else 0.0
+                    h2 += rem if two else 0.0
             removed += h0 + h1 + h2
             if want_moments:
                 for q in range(3):
@@ -783,11 +824,12 @@ def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, checked, qx, qy, az, b
                     a0 = t0 if q == 0 else (t1 if q == 1 else t2)
                     a1 = u0 if q == 0 else (u1 if q == 1 else u2)
                     share = h0 if q == 0 else (h1 if q == 1 else h2)
+                    g = pb[j] if split else 1.0
                     by_agent[j] += share
-                    s0[j] += a0
-                    s1[j, 0] += a0 * (qx[r] - pos[j, 0])
-                    s1[j, 1] += a0 * (qy[r] - pos[j, 1])
-                    s1[j, 2] += a1
+                    s0[j] += g * a0
+                    s1[j, 0] += g * a0 * (qx[r] - pos[j, 0])
+                    s1[j, 1] += g * a0 * (qy[r] - pos[j, 1])
+                    s1[j, 2] += g * a1
             continue
         if (
             nr == 2
@@ -1672,7 +1714,10 @@ def _finish_types() -> tuple[types.Type, ...]:
 #: _fill too, which then made this process the slower by 0.4 s). Without numba's SSA
 #: pass (_NoSSA) and _tile_twice this process was the slower again, by 0.2-0.9 s in
 #: four cold runs: _finish (0.3-0.5 s) is the second process's now.
-_COMPILED_HERE = (_candidates, _count_inside)
+#: _row_bounds and _row_dominance (0.6 s) moved here with the three Gaussian candidates'
+#: loop, which made _tile's compilation 0.7 s longer: three cold runs 7.0-7.1 s against
+#: 6.6-7.4 s of the code before it, which were 7.5-8.2 s without the move.
+_COMPILED_HERE = (_candidates, _count_inside, _row_bounds, _row_dominance)
 
 
 def compile_leaves() -> None:
