@@ -612,10 +612,10 @@ def _node(mode, a, b, r2, eb, er, fe):
     return sc, f
 
 
-# The scalar helpers of the row loops (_node, _cell, _searched, _ranked, _label) and of
-# the bounds (_exp, _beaten) are plain calls, which LLVM inlines: inlined by
-# numba (inline="always"), each call site was typed and lowered anew, which made _tile's
-# compilation 4.4 s instead of 3.5 s of a machine's first run, for the same code.
+# The scalar helpers of the row loops (_node, _cell, _searched, _ranked, _best3, _add3,
+# _label) and of the bounds (_exp, _beaten) are plain calls, which LLVM inlines: inlined
+# by numba (inline="always"), each call site was typed and lowered anew, which made
+# _tile's compilation 4.4 s instead of 3.5 s of a machine's first run, for the same code.
 @_inner()
 def _cell(z, cz, base, r2max):
     """A cell of a row at ``z``: its offset from the agent along the row, its squared
@@ -646,6 +646,24 @@ def _ranked(m, sc, f, b0, s_prev, f_prev):
     f_prev = 0.0 if m == 0 else f_prev
     better = sc > b0
     return (sc if better else b0), (m if better else s_prev), (f if better else f_prev)
+
+
+@_inner()
+def _best3(sc0, sc1, sc2, reached0):
+    """Which of three candidates owns a cell, by their scores there (``-inf`` where out
+    of range): whether the second beats the first and the third both (it owns the cell
+    then), and whether the first and the second own it. Only a strictly better score
+    replaces the best, so ties go to the lowest index."""
+    one = sc1 > sc0  # so where the first is not reached and it is
+    two = sc2 > (sc1 if one else sc0)
+    return one, two, reached0 & ~one & ~two, one & ~two
+
+
+@_inner()
+def _add3(v0, v1, v2, d0, d1, d2, t0, t1, t2, u0, u1, u2):
+    """Three candidates' weights and first moments along the row after a cell of
+    weights ``v0, v1, v2`` (zero but for its owner's) and offsets ``d0, d1, d2``."""
+    return t0 + v0, t1 + v1, t2 + v2, u0 + v0 * d0, u1 + v1 * d1, u2 + v2 * d2
 
 
 @_inner()
@@ -756,10 +774,7 @@ def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, checked, qx, qy, az, b
                     sc0 = am0 - bm0 * r20 if reached0 else _NEG_INF
                     sc1 = am1 - bm1 * r21 if reached1 else _NEG_INF
                     sc2 = am2 - bm2 * r22 if reached2 else _NEG_INF
-                    one = sc1 > sc0  # so where the first is not reached and it is
-                    two = sc2 > (sc1 if one else sc0)
-                    own1 = one & ~two
-                    own0 = reached0 & ~one & ~two
+                    one, two, own0, own1 = _best3(sc0, sc1, sc2, reached0)
                     f0 = e0 * erow[j0, ez + k]
                     f1 = e1 * erow[j1, ez + k]
                     f2 = e2 * erow[j2, ez + k]
@@ -772,15 +787,10 @@ def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, checked, qx, qy, az, b
                     # would remove: the shares are the weights' sums, six sums, not nine
                     # (with nine, spilled, the loop took almost twice as long to compile).
                     v = phi[po + k] * f
-                    v0 = v if own0 else 0.0
-                    v1 = v if own1 else 0.0
-                    v2 = v if two else 0.0
-                    t0 += v0
-                    t1 += v1
-                    t2 += v2
-                    u0 += v0 * d0
-                    u1 += v1 * d1
-                    u2 += v2 * d2
+                    t0, t1, t2, u0, u1, u2 = _add3(
+                        v if own0 else 0.0, v if own1 else 0.0, v if two else 0.0,
+                        d0, d1, d2, t0, t1, t2, u0, u1, u2,
+                    )  # fmt: skip
                 h0, h1, h2 = t0, t1, t2
             else:
                 for i in range(n):
@@ -792,10 +802,7 @@ def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, checked, qx, qy, az, b
                     sc0 = -r20 if reached0 else _NEG_INF
                     sc1 = -r21 if reached1 else _NEG_INF
                     sc2 = -r22 if reached2 else _NEG_INF
-                    one = sc1 > sc0  # so where the first is not reached and it is
-                    two = sc2 > (sc1 if one else sc0)
-                    own1 = one & ~two
-                    own0 = reached0 & ~one & ~two
+                    one, two, own0, own1 = _best3(sc0, sc1, sc2, reached0)
                     f = sc2 if two else (sc1 if own1 else (sc0 if own0 else 0.0))
                     labels[lo + k] = _label(
                         j2 if two else (j1 if one else j0), own0 | one | two, True
@@ -803,15 +810,10 @@ def _tile(n_seg, seg_lo, seg_z0, seg_n, seg_first, count, checked, qx, qy, az, b
                     value[lo + k] = f
                     rho = phi[po + k]
                     rem = rho * f
-                    v0 = rho if own0 else 0.0
-                    v1 = rho if own1 else 0.0
-                    v2 = rho if two else 0.0
-                    t0 += v0
-                    t1 += v1
-                    t2 += v2
-                    u0 += v0 * d0
-                    u1 += v1 * d1
-                    u2 += v2 * d2
+                    t0, t1, t2, u0, u1, u2 = _add3(
+                        rho if own0 else 0.0, rho if own1 else 0.0, rho if two else 0.0,
+                        d0, d1, d2, t0, t1, t2, u0, u1, u2,
+                    )  # fmt: skip
                     h0 += rem if own0 else 0.0
                     h1 += rem if own1 else 0.0
                     h2 += rem if two else 0.0
