@@ -271,7 +271,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     sub = ap.add_subparsers(dest="what", required=True)
     run = sub.add_parser("run", help="profile passes of a case with perf")
-    run.add_argument("--case", default="g", choices=list("glqs3"))
+    run.add_argument("--case", default="g", choices=list("glqs3m"))
     run.add_argument("--calls", type=int, default=200, help="passes profiled")
     run.add_argument("--threads", type=int, default=1, help="numba threads of the pass")
     run.add_argument("--annotate", metavar="NAME", help="a compiled function to disassemble")

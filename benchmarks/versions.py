@@ -1,6 +1,6 @@
 """Two versions of the pass in one process, alternating: a fair comparison on a busy machine.
 
-    python benchmarks/versions.py REV [--cases g,l,q,s,3] [--rounds 20] [--calls 10]
+    python benchmarks/versions.py REV [--cases g,l,q,s,3,m] [--rounds 20] [--calls 10]
 
 Copies ``src/gvsearch`` as it was at git revision ``REV`` into a folder of the system's
 temporary directory, ``gvsearch-versions-<commit>``, as the package ``gvsearch_base``
@@ -19,7 +19,8 @@ time (a minute or so; the copy is kept, so that later runs load it); set
 
 Cases: ``g`` 1000 Gaussian agents on 1024² cells (partition and centroids), ``l`` 1000
 Quadratic agents (the Lloyd step), ``q`` 32 Quadratic agents with a random density,
-``s`` the 100² search pass of 5 agents, ``3`` 200 Gaussian agents on 128³ cells.
+``s`` the 100² search pass of 5 agents, ``3`` 200 Gaussian agents on 128³ cells, ``m``
+the masked case's disc with holes (1000 Gaussian agents on 1024² cells).
 """
 
 from __future__ import annotations
@@ -112,20 +113,25 @@ def _cases(name: str) -> dict[str, Callable[[], object]]:
     pos = rng.uniform(0, 10, (200, 3))
     team = bench._gaussian_team(rng, 200, 10.0, ndim=3)
     cases["3"] = bench._pass(cube, pos, team, cube.uniform())
+    rng = np.random.default_rng(4)
+    disc = bench._DiscWithHoles(grid)
+    pos = rng.uniform(0, 10, (1000, 2))
+    team = bench._gaussian_team(rng, 1000, 10.0)
+    cases["m"] = bench._pass(disc, pos, team, disc.restrict("phi", grid.uniform()))
     return cases
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("rev", help="the git revision to compare the working tree with")
-    ap.add_argument("--cases", default="g,l,q,s,3", help="comma-separated, of g, l, q, s, 3")
+    ap.add_argument("--cases", default="g,l,q,s,3,m", help="comma-separated, of g, l, q, s, 3, m")
     ap.add_argument("--rounds", type=int, default=20)
     ap.add_argument("--calls", type=int, default=10, help="passes per version and round")
     args = ap.parse_args()
     wanted = args.cases.split(",")
-    unknown = sorted(set(wanted) - set("glqs3"))
+    unknown = sorted(set(wanted) - set("glqs3m"))
     if unknown:
-        ap.error(f"--cases: unknown {unknown}, choose among g, l, q, s, 3")
+        ap.error(f"--cases: unknown {unknown}, choose among g, l, q, s, 3, m")
     if args.rounds < 1 or args.calls < 1:
         ap.error("--rounds and --calls must be 1 or more")
     sys.path[:0] = [str(ROOT / "src"), str(_copy_at(args.rev))]

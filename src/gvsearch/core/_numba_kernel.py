@@ -546,30 +546,48 @@ def _row_dominance(ids, n, n_rows, qx, qy, lo, hi, form, upper, fixed):
                 upper[m, k] = upper[m, k] + (_NEG_INF if beaten else 0.0)
 
 
+# Both loop along the grid's rows over one axis of all cells (_flat), with unsigned
+# indices: indexed in 3-D, with numba's negative-index wraparound, the loops did not
+# vectorize, and the two took a quarter of a masked pass (1000 agents, 1024² cells).
 @_inner()
 def _count_inside(mask, x0, x1, y0, y1, z0, z1):
     """Number of cells of the box ``[x0, x1) x [y0, y1) x [z0, z1)`` inside the mask:
     those of a byte other than 0, as numpy reads a bool array (one made by viewing
     other bytes, a 0/255 image say, holds others than 1)."""
+    cells = _flat(mask)
+    ny, nz = mask.shape[1], mask.shape[2]
     n = 0
     for ix in range(x0, x1):
         for iy in range(y0, y1):
-            for iz in range(z0, z1):
-                n += mask[ix, iy, iz] != 0
+            row = np.uint64((ix * ny + iy) * nz + z0)
+            for k in range(z1 - z0):
+                n += cells[row + np.uint64(k)] != 0
     return n
 
 
 @_inner()
 def _fill(fields, do_search, label, x0, x1, y0, y1, z0, z1):
     """Give a box of cells one of the negative labels (their density passes through)."""
-    phi, labels, value, phi_out, _ = fields
+    # Indexed, not unpacked: see _sweep.
+    labels = _flat(fields[1])
+    value = _flat(fields[2])
+    ny, nz = fields[1].shape[1], fields[1].shape[2]
+    own = np.int32(label)
     for ix in range(x0, x1):
         for iy in range(y0, y1):
-            for iz in range(z0, z1):
-                labels[ix, iy, iz] = label
-                value[ix, iy, iz] = 0.0
-                if do_search:
-                    phi_out[ix, iy, iz] = phi[ix, iy, iz]
+            row = np.uint64((ix * ny + iy) * nz + z0)
+            for k in range(z1 - z0):
+                labels[row + np.uint64(k)] = own
+                value[row + np.uint64(k)] = 0.0
+    if do_search:
+        # phi_out is a stand-in of a single cell otherwise.
+        phi = _flat(fields[0])
+        phi_out = _flat(fields[3])
+        for ix in range(x0, x1):
+            for iy in range(y0, y1):
+                row = np.uint64((ix * ny + iy) * nz + z0)
+                for k in range(z1 - z0):
+                    phi_out[row + np.uint64(k)] = phi[row + np.uint64(k)]
 
 
 # How a candidate's node function is evaluated on a tile (see _node).
@@ -1270,9 +1288,15 @@ def _sweep(taken, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h,
         bx1 = min(bx0 + bx, nx)
         by1 = min(by0 + by, ny)
         bz1 = min(bz0 + bz, nz)
-        if has_mask and _call_count_inside(inside_at, mask, bx0, bx1, by0, by1, bz0, bz1) == 0:
-            _call_fill(fill_at, fields, do_search, outside, bx0, bx1, by0, by1, bz0, bz1)
-            continue
+        # Whether some of the block's cells are outside the mask: only then are its
+        # tiles and rows tested (each test reads the mask's bytes again, from memory).
+        partial = False
+        if has_mask:
+            inside = _call_count_inside(inside_at, mask, bx0, bx1, by0, by1, bz0, bz1)
+            if inside == 0:
+                _call_fill(fill_at, fields, do_search, outside, bx0, bx1, by0, by1, bz0, bz1)
+                continue
+            partial = inside < (bx1 - bx0) * (by1 - by0) * (bz1 - bz0)
         box[0], box[1] = ax[bx0], ax[bx1 - 1]
         box[2], box[3] = ay[by0], ay[by1 - 1]
         box[4], box[5] = az[bz0], az[bz1 - 1]
@@ -1305,7 +1329,7 @@ def _sweep(taken, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h,
                     z1 = min(z0 + tz, bz1)
                     previous, alone = alone, np.int64(-1)
                     check_mask = False
-                    if has_mask:
+                    if partial:
                         inside = _call_count_inside(inside_at, mask, x0, x1, y0, y1, z0, z1)
                         if inside == 0:
                             _call_fill(fill_at, fields, do_search, outside, x0, x1, y0, y1, z0, z1)
@@ -1390,6 +1414,15 @@ def _sweep(taken, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h,
                             if nr == 0:
                                 ridx[0] = 0  # the entry of a row without candidates
                             start = (ix * ny + iy) * nz + z0
+                            row_check = check_mask
+                            if check_mask:
+                                # The tile straddles the mask's edge, but the row may
+                                # not: one wholly inside takes the loops of a grid
+                                # without a mask.
+                                inside = _call_count_inside(
+                                    inside_at, mask, ix, ix + 1, iy, iy + 1, z0, z1
+                                )
+                                row_check = inside < z1 - z0
                             s = row_seg[rt]
                             if (
                                 nr == 1
@@ -1404,7 +1437,7 @@ def _sweep(taken, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h,
                                 # mode (so with the same distance along the fixed axes and
                                 # split factor): it grows, and _tile runs one loop less.
                                 seg_n[s] += z1 - z0
-                                checked[s] |= check_mask
+                                checked[s] |= row_check
                                 continue
                             row_seg[rt] = n_seg
                             seg_lo[n_seg] = start
@@ -1412,7 +1445,7 @@ def _sweep(taken, n_chunks, geom, team, fields, flags, part_s0, part_s1, part_h,
                             seg_n[n_seg] = z1 - z0
                             seg_first[n_seg] = used
                             count[n_seg] = nr
-                            checked[n_seg] = check_mask
+                            checked[n_seg] = row_check
                             qx[n_seg] = ax[ix]
                             qy[n_seg] = ay[iy]
                             n_seg += 1
