@@ -135,3 +135,53 @@ def test_quick_benchmarks_in_rounds_report_each_round_and_their_medians(monkeypa
 def test_the_bench_command_refuses_zero_rounds():
     r = CliRunner().invoke(app, ["bench", "--quick", "--rounds", "0"])
     assert r.exit_code == 2 and "--rounds" in r.output
+
+
+def test_the_lloyd_case_times_each_fit_right_after_a_burst_of_passes(monkeypatch):
+    import math
+    import sys
+    import types
+
+    import gvsearch.bench._bench as bench
+
+    calls = []
+    real_pass = bench._pass
+
+    def logged_pass(*args, **kwargs):
+        run = real_pass(*args, **kwargs)
+
+        def logged():
+            calls.append("pass")
+            return run()
+
+        return logged
+
+    class KMeans:
+        # scikit-learn's interface as the case uses it, with the centres gvsearch finds.
+        def __init__(self, *, init, **_):
+            self.init = init
+
+        def fit(self, points, sample_weight):
+            calls.append("fit")
+            grid = bench.Grid.square(10.0, math.isqrt(len(points)))
+            team = bench.Team([bench.QuadraticSensor()] * len(self.init))
+            phi = sample_weight.reshape(grid.shape)
+            ours = bench.evaluate(
+                bench.Box(grid), self.init, team, phi, search=False, backend="numba"
+            )
+            self.cluster_centers_ = ours.centroids
+            return self
+
+    cluster = types.ModuleType("sklearn.cluster")
+    cluster.KMeans = KMeans  # type: ignore[attr-defined]
+    monkeypatch.setitem(sys.modules, "sklearn", types.ModuleType("sklearn"))
+    monkeypatch.setitem(sys.modules, "sklearn.cluster", cluster)
+    monkeypatch.setattr(bench, "_pass", logged_pass)
+    settings = bench._Settings(repeat=15, warmup_s=0.0, baselines=True)
+    row = bench.bench_lloyd(settings, n_centres=8, cells=32)
+    # A warm-up pass, one untimed fit, then three fits, each after a burst of passes:
+    # one untimed (the fit before has evicted the grid from the caches), five timed.
+    timed = calls[calls.index("fit") + 1 :]
+    assert timed == (["pass"] * 6 + ["fit"]) * 3, calls
+    assert row.case.endswith("(max Δ 0.0e+00)") and row.baseline_ms is not None
+    assert row.ratio is not None and row.ratio > 0 and row.passed is not None

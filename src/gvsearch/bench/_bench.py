@@ -338,19 +338,26 @@ def bench_small(s: _Settings, *, cells: int = 100) -> BenchRow:
 
 
 def bench_lloyd(s: _Settings, *, n_centres: int = 1000, cells: int = 1024) -> BenchRow:
+    """Case 4 (standard Voronoi, uniform sensors) against scikit-learn's Lloyd step.
+
+    The speed-up is the median of a few pairs, each one scikit-learn fit and the median
+    of a burst of passes timed just before it: the two are seconds apart, not a whole
+    case, on a machine whose speed changes within minutes."""
     grid = Grid.square(10.0, cells)
     rng = np.random.default_rng(1)
     pos = rng.uniform(0, 10, (n_centres, 2))
     phi = 0.2 + 0.8 * rng.random(grid.shape)
     team = [QuadraticSensor()] * n_centres
-    fast = _median_ms(_pass(grid, pos, team, phi), s.repeat, s.warmup_s)
+    run = _pass(grid, pos, team, phi)
     case = f"Case 4 Lloyd step, {n_centres} centres, {cells**2} points"
     target = Target("speedup", 300.0)
     try:
         from sklearn.cluster import KMeans
     except ImportError:
+        fast = _median_ms(run, s.repeat, s.warmup_s)
         return BenchRow(f"{case} (scikit-learn missing)", fast, "sklearn KMeans", None, target)
     if not s.baselines:
+        fast = _median_ms(run, s.repeat, s.warmup_s)
         return BenchRow(case, fast, "sklearn KMeans lloyd", None, target)
     points = grid.points()
     weights = phi.ravel()
@@ -360,10 +367,29 @@ def bench_lloyd(s: _Settings, *, n_centres: int = 1000, cells: int = 1024) -> Be
             points, sample_weight=weights
         )
 
-    ref = _median_ms(lloyd, max(1, s.repeat // 5), 0.0)
-    ours = evaluate(Box(grid), pos, Team(team), phi, search=False, backend="numba").centroids
-    diff = float(np.abs(lloyd().cluster_centers_ - ours).max())
-    return BenchRow(f"{case} (max Δ {diff:.1e})", fast, "sklearn KMeans lloyd", ref, target)
+    _times(run, 1, s.warmup_s)
+    fitted = lloyd()  # scikit-learn's first fit, untimed, as the passes' warm-up is
+    n_fits = max(1, s.repeat // 5)
+    ours: list[float] = []
+    theirs: list[float] = []
+    ratios: list[float] = []
+    for _ in range(n_fits):
+        burst = _times(run, max(1, s.repeat // n_fits), 0.0)
+        t = time.perf_counter()
+        fitted = lloyd()
+        theirs.append(time.perf_counter() - t)
+        ours += burst
+        ratios.append(theirs[-1] / float(np.median(burst)))
+    centres = evaluate(Box(grid), pos, Team(team), phi, search=False, backend="numba").centroids
+    diff = float(np.abs(fitted.cluster_centers_ - centres).max())
+    return BenchRow(
+        f"{case} (max Δ {diff:.1e})",
+        1e3 * float(np.median(ours)),
+        "sklearn KMeans lloyd",
+        1e3 * float(np.median(theirs)),
+        target,
+        float(np.median(ratios)),
+    )
 
 
 def _import_ms(repeat: int) -> float:
