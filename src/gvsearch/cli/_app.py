@@ -834,7 +834,7 @@ def ros2(
         typer.Option(
             help="Seconds the ROS teardown may take once every track is saved; past "
             "them the process ends with status 1 and its threads' tracebacks (a Fast DDS "
-            "teardown that hangs).",
+            "teardown that hangs). 0 waits as long as it takes.",
             min=0,
         ),
     ] = 60.0,

@@ -23,8 +23,11 @@ from __future__ import annotations
 
 import faulthandler
 import json
+import math
+import sys
 import threading
 import time as _time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -67,10 +70,12 @@ class NodeConfig:
         Seconds the nodes' ROS teardown (rclpy's ``destroy_node``, Fast DDS deleting
         its participant) may take once every track is saved. Past them the process
         ends at once with exit status 1, writing every thread's traceback to stderr
-        (:func:`faulthandler.dump_traceback_later`, which also replaces any such timer
-        of the caller's): Fast DDS's teardown has been seen to spin forever, holding
-        Python's lock, so nothing but that C-level timer can end it. None (the
-        default) waits as long as it takes; ``gvsearch ros2`` sets 60 s.
+        (:func:`faulthandler.dump_traceback_later`: a timer of the caller's own is
+        replaced, and cancelled after the teardown): Fast DDS's teardown has been seen
+        to spin forever, holding Python's lock, so nothing but that C-level timer can
+        end it. None (the default), 0 or infinity wait as long as it takes, and so does
+        a process whose stderr has no file descriptor (with a warning); ``gvsearch
+        ros2`` sets 60 s.
     """
 
     state_dir: Path
@@ -393,6 +398,28 @@ def _domain(grid: Any) -> Any:
     return as_domain(grid)
 
 
+def _arm_teardown_timer(seconds: float | None) -> bool:
+    """Start faulthandler's timer for a teardown of ``seconds`` (see NodeConfig.teardown);
+    whether it runs. None, 0 or infinity: no limit. Where faulthandler cannot write to
+    stderr (no file descriptor: a notebook, click's test runner), a warning instead."""
+    if seconds is None or not 0.0 < seconds < math.inf:
+        return False
+    # What the process printed so far would be lost with it (_exit flushes nothing).
+    for stream in (sys.stdout, sys.stderr):
+        if stream is not None:
+            stream.flush()
+    try:
+        faulthandler.dump_traceback_later(seconds, exit=True)
+    except (RuntimeError, ValueError, OSError) as exc:  # io.UnsupportedOperation is OSError
+        warnings.warn(
+            f"no time limit on the ROS teardown: faulthandler cannot write to stderr ({exc})",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+        return False
+    return True
+
+
 def run_robot(scenario: Scenario, index: int, config: NodeConfig) -> _Track:
     """Run robot ``index`` of ``scenario`` as a ROS 2 node until it is done."""
     return run_robots(scenario, [index], config)[index]
@@ -428,15 +455,18 @@ def run_robots(scenario: Scenario, robots: list[int], config: NodeConfig) -> dic
         for th in threads:
             th.join()
     finally:
-        if config.teardown is not None:
-            faulthandler.dump_traceback_later(config.teardown, exit=True)
+        if errors:
+            # Said now: a teardown that runs out of time ends the process before the
+            # error is raised.
+            print(f"gvsearch: a robot node failed: {errors[0]!r}", file=sys.stderr)
+        timed = _arm_teardown_timer(config.teardown)
         try:
             for n in nodes:
                 n.destroy()
             if own_context:
                 ros.rclpy.try_shutdown()
         finally:
-            if config.teardown is not None:
+            if timed:
                 faulthandler.cancel_dump_traceback_later()
     if errors:
         raise errors[0]
