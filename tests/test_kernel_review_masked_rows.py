@@ -20,28 +20,42 @@ def _both(domain, pos, team, phi, search=False):
     return a
 
 
+def _equal_sensors(kind, scale, radii, alpha=0.2):
+    # Three equal sensors of one kind: scores tie exactly at equal distances. The
+    # Gaussian ones rank in log space, so their rows of three take the loop of three
+    # split candidates (where the pass does not search).
+    if kind == "quadratic":
+        return [gv.QuadraticSensor(radius=r) for r in radii]
+    return [gv.GaussianSensor(0.8, alpha / scale**2, radius=r) for r in radii]
+
+
+@pytest.mark.parametrize("kind", ["quadratic", "gaussian"])
 @pytest.mark.parametrize("scale", [1.0, 2.0**-60, 2.0**60])
-def test_three_quadratic_candidates_tie_at_a_cell_centre(scale):
+def test_three_candidates_tie_at_a_cell_centre(scale, kind):
     """Cell (8, 8) is 5 from all three agents; on its row the agent at (13.5, 8.5) wins
     no cell strictly, only the ties at (8, 8): wherever its index is lowest, the cell
-    is its own. Every row has three quadratic candidates or fewer (cab49aa's loop)."""
+    is its own. Every row has three candidates or fewer (the loops of three)."""
     grid = gv.Grid([0.0, 0.0], [16.0 * scale] * 2, (16, 16))
     c = np.array([8.5, 8.5])
     phi = np.random.default_rng(0).random(grid.shape)
     for perm in itertools.permutations([c + [5, 0], c + [3, 4], c + [0, -5]]):
         pos = np.array(perm) * scale
-        a = _both(grid, pos, [gv.QuadraticSensor() for _ in range(3)], phi)
+        a = _both(grid, pos, _equal_sensors(kind, scale, [None] * 3), phi)
         assert a.partition.labels[8, 8] == 0
 
 
-def test_three_quadratic_candidates_on_lattice_points():
+@pytest.mark.parametrize("kind", ["quadratic", "gaussian"])
+def test_three_candidates_on_lattice_points(kind):
     """Agents on cell centres, on cell corners, on a circle of radius 5 around a cell
     centre or in line with it: exact ties along rows and bisectors; ranges that leave
-    cells unreached; scales from 2^-40 to 1e100; with and without a mask."""
+    cells unreached; scales from 1e-140 (Gaussian sensors: 1e-45) to 1e100; with and
+    without a mask."""
     rng = np.random.default_rng(11)
     circle = np.array([[3, 4], [5, 0], [0, -5], [-4, 3], [-3, -4], [4, -3]])
     for _ in range(150):
-        scale = float(rng.choice([1.0, 2.0**-40, 2.0**40, 1e-140, 1e100, 3.7e-7]))
+        # A Gaussian sensor's alpha (about 1 / scale^2 here) is at most 1e100.
+        tiny = 1e-140 if kind == "quadratic" else 1e-45
+        scale = float(rng.choice([1.0, 2.0**-40, 2.0**40, tiny, 1e100, 3.7e-7]))
         nx, ny = int(rng.integers(1, 40)), int(rng.integers(1, 70))
         grid = gv.Grid([0.0, 0.0], [nx * scale, ny * scale], (nx, ny))
         c = np.array([rng.integers(0, nx), rng.integers(0, ny)]) + 0.5
@@ -62,7 +76,8 @@ def test_three_quadratic_candidates_on_lattice_points():
         if rng.random() < 0.5:
             radii = [None if rng.random() < 0.3 else float(rng.choice([0.5, 1, 2.5, 5, 7])) * scale
                      for _ in range(3)]  # fmt: skip
-        team = [gv.QuadraticSensor(radius=r) for r in radii]
+        alpha = float(rng.choice([0.02, 0.2, 2.0]))
+        team = _equal_sensors(kind, scale, radii, alpha)
         domain = grid
         if rng.random() < 0.3:
             mask = (

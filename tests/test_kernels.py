@@ -24,7 +24,10 @@ def _grid(ndim, rng):
 
 def assert_same_pass(a, b):
     assert np.array_equal(a.partition.labels, b.partition.labels)
-    np.testing.assert_allclose(a.partition.value, b.partition.value, rtol=1e-12, atol=0)
+    # Subnormal values (below 2.2e-308) are exact only to their last bits, 5e-324 each:
+    # numba's exp and numpy's round a subnormal result apart by one of them.
+    subnormal = 16 * np.finfo(np.float64).smallest_subnormal
+    np.testing.assert_allclose(a.partition.value, b.partition.value, rtol=1e-12, atol=subnormal)
     np.testing.assert_allclose(a.mass, b.mass, rtol=1e-9, atol=1e-300)
     np.testing.assert_allclose(a.centroids, b.centroids, rtol=1e-9)
     assert a.objective == pytest.approx(b.objective, rel=1e-9)
