@@ -453,7 +453,7 @@ def run_benchmarks(
 
     ``rounds`` above 1 runs the kernel's cases that many times, one round after
     another, reports each round's rows and then, for each case, the median of the
-    rounds' medians and of their baselines (:func:`median_row`), which the returned
+    rounds' medians, baselines and speed-ups (:func:`median_row`), which the returned
     rows are: on a shared machine, whose speed changes within minutes, one round
     judges the minutes it ran in. The whole-run rows (each already the median of
     three runs) come once, after the rounds.

@@ -572,6 +572,8 @@ def _fill(fields, do_search, label, x0, x1, y0, y1, z0, z1):
     labels = _flat(fields[1])
     value = _flat(fields[2])
     ny, nz = fields[1].shape[1], fields[1].shape[2]
+    phi = _flat(fields[0])
+    phi_out = _flat(fields[3])  # a stand-in of a single cell, unless searching
     own = np.int32(label)
     for ix in range(x0, x1):
         for iy in range(y0, y1):
@@ -579,13 +581,7 @@ def _fill(fields, do_search, label, x0, x1, y0, y1, z0, z1):
             for k in range(z1 - z0):
                 labels[row + np.uint64(k)] = own
                 value[row + np.uint64(k)] = 0.0
-    if do_search:
-        # phi_out is a stand-in of a single cell otherwise.
-        phi = _flat(fields[0])
-        phi_out = _flat(fields[3])
-        for ix in range(x0, x1):
-            for iy in range(y0, y1):
-                row = np.uint64((ix * ny + iy) * nz + z0)
+            if do_search:
                 for k in range(z1 - z0):
                     phi_out[row + np.uint64(k)] = phi[row + np.uint64(k)]
 
